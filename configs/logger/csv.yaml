@@ -1,0 +1,2 @@
+# TorchRL's CSVLogger: one CSV per metric under <run folder>/logs/scalars/
+backend: csv

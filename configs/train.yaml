@@ -1,0 +1,40 @@
+# One D-COACH / BD-COACH training run with the thesis' simulated teacher.
+# Defaults follow Table 4.1 and section 4.1.1 of the thesis.
+defaults:
+  - env: plate_slide
+  - method: bd_coach
+  - logger: csv
+  - _self_
+
+observation: relative        # relative (6 values) | absolute (9 values); Meta-World only
+error_magnitude: 0.1         # e: scalar, or one value per action dimension
+buffer_size: 15000           # K, corrections kept (first in, first out)
+batch_size: 20               # buffer sampling size
+buffer_sampling_rate: 10     # b: a batch update every b steps
+policy_lr: 1.0e-3
+human_model_lr: 1.0e-3
+policy_cells: [256, 128]
+human_model_cells: [512, 512]
+
+teacher:
+  kind: simulated
+  alpha: 0.9                 # P_h = alpha * exp(-tau * t)
+  tau: 1.5e-5
+  epsilon: 0.1               # no correction on a dimension within epsilon of the oracle
+
+seed: 0
+total_steps: 75000           # 75000 steps of 0.0125 s: about 15 min of simulated time
+eval_interval: 2500          # steps between evaluations
+eval_episodes: 5             # the thesis evaluates each policy five times
+num_threads: 1               # torch threads; small batches run fastest on one
+progress: true               # tqdm progress bar
+checkpoint: true             # save the run state at every evaluation
+
+hydra:
+  run:
+    dir: runs/${env.name}/${method.name}/${now:%Y-%m-%d_%H-%M-%S}_seed${seed}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}_${env.name}_${method.name}_seed${seed}
+  job:
+    chdir: false

@@ -1,0 +1,125 @@
+"""Train a policy with D-COACH or BD-COACH and the thesis' simulated teacher.
+
+    python recipes/train.py                                  # BD-COACH on plate-slide
+    python recipes/train.py method=d_coach env=drawer_open error_magnitude=0.01
+    python recipes/train.py -m seed=0,1,2                    # a Hydra multirun
+
+Every ``eval_interval`` steps the policy runs ``eval_episodes`` episodes
+without the teacher; metrics go to ``<run folder>/logs/scalars/*.csv`` (and to
+W&B with ``logger=wandb``). The final networks are saved in ``models.pt``.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import hydra
+import torch
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+from torchrl.collectors import Collector
+from tqdm import tqdm
+
+from torchrl_coach.checkpoint import save_checkpoint
+from torchrl_coach.experiment import build_run, evaluate, save_models, validate_config
+from torchrl_coach.teachers import SimulatedTeacher
+from torchrl_coach.tracking import finish, log_metrics, make_loggers
+
+
+@hydra.main(config_path="../configs", config_name="train", version_base="1.3")
+def main(cfg: DictConfig) -> dict:
+    validate_config(cfg)  # bad input fails here, before anything is built
+    torch.set_num_threads(int(cfg.num_threads))
+    run_dir = Path(HydraConfig.get().runtime.output_dir)
+    run = build_run(cfg)
+    loggers = make_loggers(cfg, run_dir, name=run_dir.name)
+    OmegaConf.save(cfg, run_dir / "config.yaml")
+
+    # frames_per_batch=1: the policy that acts at step t has absorbed every
+    # update of the steps before t, as in Algorithms 3 and 4.
+    collector = Collector(
+        run.env,
+        run.policy,
+        frames_per_batch=1,
+        total_frames=int(cfg.total_steps),
+        return_same_td=True,
+        track_traj_ids=False,
+        split_trajs=False,
+        trust_policy=True,
+    )
+    episode, episode_steps, episode_corrections = 0, 0, 0
+    interval_steps, interval_corrections = 0, 0
+    last_eval: dict = {"success_rate": float("nan")}
+    start = time.perf_counter()
+    pbar = tqdm(total=int(cfg.total_steps), disable=not cfg.progress, unit="step")
+    try:
+        for step, data in enumerate(collector, start=1):
+            info = run.updater.step(data)
+            corrected = int(info["corrected"])
+            episode_steps += 1
+            episode_corrections += corrected
+            interval_steps += 1
+            interval_corrections += corrected
+            if bool(data["next", "done"].any()):
+                episode += 1
+                log_metrics(
+                    loggers,
+                    {
+                        "episode/feedback_rate": 100.0 * episode_corrections / episode_steps,
+                        "episode/success": float(data["next", "success"].any()),
+                        "episode/length": episode_steps,
+                        "episode/index": episode,
+                    },
+                    step,
+                )
+                episode_steps, episode_corrections = 0, 0
+
+            if step % int(cfg.eval_interval) == 0 or step == int(cfg.total_steps):
+                last_eval = evaluate(run.policy, run.eval_env, int(cfg.eval_episodes))
+                metrics = {
+                    "eval/step": step,
+                    "eval/episode": episode,
+                    "eval/success_rate": last_eval["success_rate"],
+                    "eval/return": last_eval["return"],
+                    "eval/episode_length": last_eval["episode_length"],
+                    "eval/feedback_rate": 100.0 * interval_corrections / interval_steps,
+                    "eval/cumulative_corrections": run.updater.counts["corrections"],
+                    "eval/buffer_size": len(run.buffer),
+                    "eval/wall_time": time.perf_counter() - start,
+                    **{f"eval/{k}": v for k, v in run.updater.pop_losses().items()},
+                }
+                if isinstance(run.teacher, SimulatedTeacher):
+                    metrics["eval/feedback_probability"] = run.teacher.probability()
+                log_metrics(loggers, metrics, step)
+                interval_steps, interval_corrections = 0, 0
+                if cfg.checkpoint:
+                    save_checkpoint(
+                        run_dir / "checkpoint.pt",
+                        {
+                            "updater": run.updater.state_dict(),
+                            "teacher": run.teacher.state_dict(),
+                            "step": step,
+                            "episode": episode,
+                            "buffer": run.buffer[:] if len(run.buffer) else None,
+                        },
+                        run.meta,
+                    )
+            pbar.update(1)
+            if step % 50 == 0 or step == int(cfg.total_steps):
+                pbar.set_postfix(
+                    success=f"{last_eval['success_rate']:.0%}",
+                    feedback=f"{run.teacher.feedback_rate:.0%}",
+                    buffer=f"{len(run.buffer)}/{cfg.buffer_size}",
+                    refresh=False,
+                )
+    finally:
+        pbar.close()
+        collector.shutdown()
+        save_models(run, run_dir)
+        finish(loggers)
+    return last_eval
+
+
+if __name__ == "__main__":
+    main()

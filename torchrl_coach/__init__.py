@@ -1,0 +1,37 @@
+"""D-COACH and Batch Deep COACH (BD-COACH) as TorchRL components.
+
+The pieces, each usable on its own in a training loop of your own:
+
+* :func:`make_correction_buffer`: the corrections buffer of ``(s, a, h)``.
+* :class:`HumanModelLoss`: trains the human model ``H(s, a)``.
+* :class:`CorrectivePolicyLoss`: moves the policy towards ``clip(a + e h)``.
+* :class:`TeacherTransform`: writes the teacher's feedback at every env step.
+* :class:`CoachUpdater`: the D-COACH / BD-COACH update schedule.
+"""
+
+from torchrl_coach.buffer import make_correction_buffer
+from torchrl_coach.corrective_loss import CorrectivePolicyLoss, corrective_target
+from torchrl_coach.human_model_loss import HumanModelLoss
+from torchrl_coach.models import make_human_model, make_policy
+from torchrl_coach.teacher_transform import TeacherTransform
+from torchrl_coach.teachers import Oracle, SimulatedTeacher, Teacher, feedback_probability
+from torchrl_coach.updater import METHODS, CoachUpdater, check_method
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "METHODS",
+    "CoachUpdater",
+    "CorrectivePolicyLoss",
+    "HumanModelLoss",
+    "Oracle",
+    "SimulatedTeacher",
+    "Teacher",
+    "TeacherTransform",
+    "check_method",
+    "corrective_target",
+    "feedback_probability",
+    "make_correction_buffer",
+    "make_human_model",
+    "make_policy",
+]

@@ -1,0 +1,75 @@
+"""Environments of the thesis and their scripted oracles, by name.
+
+``make_env(name, ...)`` and ``make_oracle(name)`` accept the thesis' task
+names (``plate-slide``, ``drawer-open``, ``button-press-topdown``,
+``kuka-push-box``, ``kuka-park-box``), with ``_`` for ``-`` and Meta-World's
+``-v2``/``-v3`` suffixes.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from torchrl.envs import EnvBase
+
+from torchrl_coach.envs.metaworld import (
+    METAWORLD_TASKS,
+    MetaWorldEnv,
+    MetaWorldOracle,
+    canonical_task,
+)
+from torchrl_coach.teachers import Oracle
+
+KUKA_TASKS = ("kuka-push-box", "kuka-park-box")
+TASKS = tuple(METAWORLD_TASKS) + KUKA_TASKS
+
+
+def task_family(name: str) -> str:
+    """``"metaworld"`` or ``"kuka"``; raises on an unknown name, listing the valid ones."""
+    key = name.replace("_", "-")
+    if key in KUKA_TASKS:
+        return "kuka"
+    try:
+        canonical_task(key)
+    except ValueError:
+        raise ValueError(
+            f"unknown task {name!r}; choose one of {list(TASKS)} "
+            "('_' may stand for '-', Meta-World tasks accept a -v2/-v3 suffix)."
+        ) from None
+    return "metaworld"
+
+
+def make_env(
+    name: str,
+    *,
+    observation: str = "relative",
+    seed: int | None = None,
+    **kwargs: Any,
+) -> EnvBase:
+    """The environment ``name`` as a TorchRL env writing ``"observation"`` and ``"state"``."""
+    if task_family(name) == "kuka":
+        from torchrl_coach.envs.kuka import make_kuka_env
+
+        return make_kuka_env(name.replace("_", "-"), seed=seed, **kwargs)
+    return MetaWorldEnv(name, observation=observation, seed=seed, **kwargs)
+
+
+def make_oracle(name: str, **kwargs: Any) -> Oracle:
+    """The scripted expert of task ``name``, for :class:`~torchrl_coach.SimulatedTeacher`."""
+    if task_family(name) == "kuka":
+        from torchrl_coach.envs.kuka import make_kuka_oracle
+
+        return make_kuka_oracle(name.replace("_", "-"), **kwargs)
+    return MetaWorldOracle(name, **kwargs)
+
+
+__all__ = [
+    "KUKA_TASKS",
+    "METAWORLD_TASKS",
+    "TASKS",
+    "MetaWorldEnv",
+    "MetaWorldOracle",
+    "make_env",
+    "make_oracle",
+    "task_family",
+]

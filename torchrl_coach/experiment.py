@@ -1,0 +1,232 @@
+"""Building, evaluating and saving one D-COACH / BD-COACH run from a config.
+
+The recipes (``recipes/train.py``, ``recipes/teach.py``) read top to bottom;
+what they share lives here: checking a config before any work starts, making
+the environment, teacher, networks, buffer and updater, evaluating a policy
+and saving or restoring a run.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+from tensordict.nn import TensorDictModule
+from torchrl.data import TensorDictReplayBuffer
+from torchrl.envs import EnvBase, TransformedEnv
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from torchrl_coach.buffer import make_correction_buffer
+from torchrl_coach.checkpoint import load_checkpoint, save_checkpoint
+from torchrl_coach.envs import TASKS, make_env, make_oracle, task_family
+from torchrl_coach.envs.metaworld import OBSERVATIONS
+from torchrl_coach.models import make_human_model, make_policy
+from torchrl_coach.teacher_transform import TeacherTransform
+from torchrl_coach.teachers import SimulatedTeacher, Teacher
+from torchrl_coach.updater import METHODS, CoachUpdater, check_method
+
+EVAL_SEED_OFFSET = 1_000_003
+LOGGERS = ("csv", "wandb")
+
+
+def _error_magnitude(value: Any) -> float | list[float]:
+    if OmegaConf.is_list(value) or isinstance(value, (list, tuple)):
+        return [float(v) for v in value]
+    return float(value)
+
+
+def validate_config(cfg: DictConfig) -> None:
+    """Raises ``ValueError`` naming the bad value and what is allowed, before any work."""
+    problems: list[str] = []
+    try:
+        task_family(cfg.env.name)
+    except ValueError as err:
+        problems.append(str(err))
+    try:
+        check_method(cfg.method.name)
+    except ValueError as err:
+        problems.append(str(err))
+    if cfg.observation not in OBSERVATIONS:
+        problems.append(f"observation={cfg.observation!r}: choose one of {list(OBSERVATIONS)}.")
+    e = _error_magnitude(cfg.error_magnitude)
+    values = e if isinstance(e, list) else [e]
+    if not values or not all(v > 0 and math.isfinite(v) for v in values):
+        problems.append(f"error_magnitude={cfg.error_magnitude}: e must be > 0.")
+    checks = {
+        "batch_size": (cfg.batch_size, 1),
+        "buffer_sampling_rate": (cfg.buffer_sampling_rate, 1),
+        "total_steps": (cfg.total_steps, 1),
+        "eval_interval": (cfg.eval_interval, 1),
+        "eval_episodes": (cfg.eval_episodes, 1),
+    }
+    for name, (value, low) in checks.items():
+        if not isinstance(value, int) or value < low:
+            problems.append(f"{name}={value!r}: must be an integer >= {low}.")
+    if not isinstance(cfg.buffer_size, int) or cfg.buffer_size < cfg.batch_size:
+        problems.append(
+            f"buffer_size={cfg.buffer_size!r}: K must be an integer >= the sampling size "
+            f"batch_size={cfg.batch_size}."
+        )
+    teacher = cfg.teacher
+    if teacher.kind == "simulated":
+        if not 0.0 <= float(teacher.alpha) <= 1.0:
+            problems.append(f"teacher.alpha={teacher.alpha}: must lie in [0, 1].")
+        if not float(teacher.tau) >= 0.0:
+            problems.append(f"teacher.tau={teacher.tau}: must be >= 0.")
+        if not float(teacher.epsilon) >= 0.0:
+            problems.append(f"teacher.epsilon={teacher.epsilon}: must be >= 0.")
+    for name in ("policy_lr", "human_model_lr"):
+        if not float(cfg[name]) > 0:
+            problems.append(f"{name}={cfg[name]}: must be > 0.")
+    if cfg.logger.backend not in LOGGERS:
+        problems.append(f"logger={cfg.logger.backend!r}: choose one of {list(LOGGERS)}.")
+    if problems:
+        raise ValueError(
+            "invalid configuration:\n  - "
+            + "\n  - ".join(problems)
+            + f"\n(tasks: {list(TASKS)}; methods: {list(METHODS)})"
+        )
+
+
+def env_kwargs(cfg: DictConfig) -> dict[str, Any]:
+    extra = cfg.env.get("env_kwargs", None)
+    kwargs = dict(OmegaConf.to_container(extra, resolve=True)) if extra else {}
+    if "max_episode_steps" in cfg.env:
+        kwargs["max_episode_steps"] = int(cfg.env.max_episode_steps)
+    if task_family(cfg.env.name) == "metaworld":
+        kwargs["observation"] = cfg.observation
+    return kwargs
+
+
+def make_base_env(cfg: DictConfig, seed: int, **extra: Any) -> EnvBase:
+    return make_env(cfg.env.name, seed=seed, **env_kwargs(cfg), **extra)
+
+
+def make_simulated_teacher(cfg: DictConfig, seed: int | list[int]) -> SimulatedTeacher:
+    return SimulatedTeacher(
+        make_oracle(cfg.env.name),
+        alpha=float(cfg.teacher.alpha),
+        tau=float(cfg.teacher.tau),
+        epsilon=float(cfg.teacher.epsilon),
+        seed=seed,
+    )
+
+
+@dataclass
+class Run:
+    """Everything one training run is made of."""
+
+    env: TransformedEnv
+    eval_env: EnvBase
+    teacher: Teacher
+    policy: TensorDictModule
+    human_model: TensorDictModule | None
+    buffer: TensorDictReplayBuffer
+    updater: CoachUpdater
+    meta: dict[str, Any]
+
+
+def run_meta(cfg: DictConfig, observation_dim: int, action_dim: int) -> dict[str, Any]:
+    """What a checkpoint must match to be loaded into this run."""
+    return {
+        "task": cfg.env.name.replace("_", "-"),
+        "method": check_method(cfg.method.name),
+        "observation": cfg.observation if task_family(cfg.env.name) == "metaworld" else "kuka",
+        "observation_dim": observation_dim,
+        "action_dim": action_dim,
+        "policy_cells": list(cfg.policy_cells),
+        "human_model_cells": list(cfg.human_model_cells),
+    }
+
+
+def build_run(
+    cfg: DictConfig, *, teacher: Teacher | None = None, scratch_dir: str | Path | None = None
+) -> Run:
+    """Makes the env (with its teacher), the networks, the buffer and the updater."""
+    validate_config(cfg)
+    torch.manual_seed(int(cfg.seed))
+    if teacher is None:
+        teacher = make_simulated_teacher(cfg, int(cfg.seed))
+    base_env = make_base_env(cfg, int(cfg.seed))
+    env = TransformedEnv(base_env, TeacherTransform(teacher))
+    eval_env = make_base_env(cfg, int(cfg.seed) + EVAL_SEED_OFFSET)
+    observation_dim = env.observation_spec["observation"].shape[-1]
+    action_dim = env.action_spec.shape[-1]
+    policy = make_policy(observation_dim, action_dim, num_cells=cfg.policy_cells)
+    method = check_method(cfg.method.name)
+    human_model = None
+    if method == "bd_coach":
+        human_model = make_human_model(observation_dim, action_dim, num_cells=cfg.human_model_cells)
+    buffer = make_correction_buffer(
+        int(cfg.buffer_size), batch_size=int(cfg.batch_size), scratch_dir=scratch_dir
+    )
+    updater = CoachUpdater(
+        method,
+        policy=policy,
+        human_model=human_model,
+        buffer=buffer,
+        error_magnitude=_error_magnitude(cfg.error_magnitude),
+        action_spec=env.action_spec,
+        buffer_sampling_rate=int(cfg.buffer_sampling_rate),
+        policy_lr=float(cfg.policy_lr),
+        human_model_lr=float(cfg.human_model_lr),
+    )
+    return Run(
+        env=env,
+        eval_env=eval_env,
+        teacher=teacher,
+        policy=policy,
+        human_model=human_model,
+        buffer=buffer,
+        updater=updater,
+        meta=run_meta(cfg, observation_dim, action_dim),
+    )
+
+
+@torch.no_grad()
+def evaluate(policy: TensorDictModule, env: EnvBase, episodes: int) -> dict[str, float]:
+    """Runs ``episodes`` episodes without a teacher: success rate, return, length."""
+    successes, returns, lengths = [], [], []
+    max_steps = getattr(env, "max_episode_steps", 1000)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        for _ in range(episodes):
+            rollout = env.rollout(max_steps, policy, break_when_any_done=True)
+            successes.append(bool(rollout["next", "success"].any()))
+            returns.append(float(rollout["next", "reward"].sum()))
+            lengths.append(rollout.numel())
+    return {
+        "success_rate": sum(successes) / episodes,
+        "return": sum(returns) / episodes,
+        "episode_length": sum(lengths) / episodes,
+    }
+
+
+def save_models(run: Run, run_dir: str | Path) -> Path:
+    """The final policy and human model, loadable by :func:`load_policy`."""
+    payload = {"policy": run.policy.state_dict()}
+    if run.human_model is not None:
+        payload["human_model"] = run.human_model.state_dict()
+    return save_checkpoint(Path(run_dir) / "models.pt", payload, run.meta)
+
+
+def load_policy(path: str | Path) -> tuple[TensorDictModule, TensorDictModule | None, dict]:
+    """``(policy, human_model or None, meta)`` from a run folder or its ``models.pt``."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "models.pt"
+    payload, meta = load_checkpoint(path)
+    policy = make_policy(
+        meta["observation_dim"], meta["action_dim"], num_cells=meta["policy_cells"]
+    )
+    policy.load_state_dict(payload["policy"])
+    human_model = None
+    if "human_model" in payload:
+        human_model = make_human_model(
+            meta["observation_dim"], meta["action_dim"], num_cells=meta["human_model_cells"]
+        )
+        human_model.load_state_dict(payload["human_model"])
+    return policy, human_model, meta

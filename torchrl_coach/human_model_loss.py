@@ -1,0 +1,85 @@
+"""HumanModelLoss: teaching the human model H(s, a) to predict corrections."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule, dispatch
+from tensordict.utils import NestedKey
+from torchrl.objectives.common import LossModule
+
+
+class HumanModelLoss(LossModule):
+    """Regression of the human model ``H(s, a)`` onto the teacher's feedback.
+
+    ``loss_human_model = 0.5 * mean((H(s, a) - h)^2)`` over a mini-batch of
+    ``(s, a, h)`` from the corrections buffer (BD-COACH, Algorithm 4 line 14).
+
+    Args:
+        human_model: a module reading the state and action keys (by default
+            ``"observation"`` and ``"action"``) and writing the predicted
+            feedback in ``[-1, 1]`` at the ``predicted_feedback`` key.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_coach import HumanModelLoss, make_human_model
+        >>> human_model = make_human_model(observation_dim=6, action_dim=4)
+        >>> loss = HumanModelLoss(human_model)
+        >>> batch = TensorDict(
+        ...     observation=torch.randn(20, 6),
+        ...     action=torch.rand(20, 4) * 2 - 1,
+        ...     feedback=torch.randint(-1, 2, (20, 4)).float(),
+        ...     batch_size=[20],
+        ... )
+        >>> out = loss(batch)
+        >>> out["loss_human_model"].backward()
+        >>> sorted(out.keys())
+        ['loss_human_model']
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Tensordict keys this loss reads.
+
+        Attributes:
+            feedback (NestedKey): the teacher's feedback ``h``. Defaults to ``"feedback"``.
+            predicted_feedback (NestedKey): where the human model writes its
+                prediction. Defaults to ``"predicted_feedback"``.
+        """
+
+        feedback: NestedKey = "feedback"
+        predicted_feedback: NestedKey = "predicted_feedback"
+
+    tensor_keys: _AcceptedKeys
+    default_keys = _AcceptedKeys
+    out_keys = ["loss_human_model"]
+
+    human_model: TensorDictModule
+
+    def __init__(self, human_model: TensorDictModule) -> None:
+        super().__init__()
+        self.convert_to_functional(human_model, "human_model")
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        pass
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        return [*self.human_model.in_keys, self.tensor_keys.feedback]
+
+    @dispatch
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        feedback = tensordict.get(self.tensor_keys.feedback)
+        inputs = tensordict.select(*self.human_model.in_keys)
+        with self.human_model_params.to_module(self.human_model):
+            predicted = self.human_model(inputs).get(self.tensor_keys.predicted_feedback)
+        loss = human_model_loss(predicted, feedback)
+        return TensorDict({"loss_human_model": loss}, batch_size=[])
+
+
+def human_model_loss(predicted: torch.Tensor, feedback: torch.Tensor) -> torch.Tensor:
+    """``0.5 * mean((H(s, a) - h)^2)``."""
+    return 0.5 * (predicted - feedback).pow(2).mean()

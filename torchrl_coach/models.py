@@ -1,0 +1,58 @@
+"""The two networks of BD-COACH, with the sizes of the thesis (Table 4.1)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torchrl.modules import MLP
+
+POLICY_CELLS = (256, 128)
+HUMAN_MODEL_CELLS = (512, 512)
+
+
+def make_policy(
+    observation_dim: int,
+    action_dim: int,
+    *,
+    num_cells: Sequence[int] = POLICY_CELLS,
+    activation_class: type[nn.Module] = nn.Tanh,
+    observation_key: str = "observation",
+    action_key: str = "action",
+) -> TensorDictModule:
+    """The deterministic policy ``pi(s)``: an MLP with tanh hidden layers and a tanh output
+    (``activate_last_layer``).
+
+    The output lies in ``[-1, 1]``, the action range of every environment here.
+    """
+    mlp = MLP(
+        in_features=observation_dim,
+        out_features=action_dim,
+        num_cells=list(num_cells),
+        activation_class=activation_class,
+        activate_last_layer=True,
+    )
+    return TensorDictModule(mlp, [observation_key], [action_key])
+
+
+def make_human_model(
+    observation_dim: int,
+    action_dim: int,
+    *,
+    num_cells: Sequence[int] = HUMAN_MODEL_CELLS,
+    activation_class: type[nn.Module] = nn.Tanh,
+    observation_key: str = "observation",
+    action_key: str = "action",
+    predicted_feedback_key: str = "predicted_feedback",
+) -> TensorDictModule:
+    """The human model ``H(s, a)``: predicted feedback per action dimension, in ``[-1, 1]``."""
+    mlp = MLP(
+        in_features=observation_dim + action_dim,
+        out_features=action_dim,
+        num_cells=list(num_cells),
+        activation_class=activation_class,
+        activate_last_layer=True,
+    )
+    # torchrl's MLP concatenates its inputs (state, action) along the last dim.
+    return TensorDictModule(mlp, [observation_key, action_key], [predicted_feedback_key])

@@ -1,0 +1,279 @@
+"""The D-COACH / BD-COACH update schedule, one time step at a time.
+
+:class:`CoachUpdater` applies Algorithm 3 (D-COACH) or Algorithm 4
+(BD-COACH) of the thesis exactly as written. Feed it every time step, in
+order, after the step was taken and judged by the teacher; the policy that
+acts at step ``t`` has then absorbed every update of the steps before ``t``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any, Literal
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule
+from tensordict.utils import NestedKey
+from torchrl.data import TensorDictReplayBuffer, TensorSpec
+
+from torchrl_coach.corrective_loss import CorrectivePolicyLoss
+from torchrl_coach.human_model_loss import HumanModelLoss
+
+METHODS = ("d_coach", "bd_coach")
+Method = Literal["d_coach", "bd_coach"]
+
+
+def check_method(method: str) -> str:
+    """``"bd-coach"``/``"BD_COACH"`` -> ``"bd_coach"``; raises on anything else."""
+    name = method.lower().replace("-", "_")
+    if name not in METHODS:
+        raise ValueError(f"unknown method {method!r}; choose one of {list(METHODS)}.")
+    return name
+
+
+def _adam(params, lr: float) -> torch.optim.Adam:
+    # The fused kernel makes one Adam step on the (512, 512) human model about
+    # 4x cheaper on CPU than the default for-each implementation; at batch 20
+    # the optimizer step otherwise costs more than the forward and backward.
+    return torch.optim.Adam(params, lr=lr, fused=True)
+
+
+class CoachUpdater:
+    """Algorithm 3 (D-COACH) or Algorithm 4 (BD-COACH) for one time step at a time.
+
+    At every step ``t = 1, 2, ...``, with ``h_t`` the teacher's feedback:
+
+    * D-COACH: if ``h_t != 0``, a single update of the policy with
+      ``(s_t, clip(a_t + e h_t))``, a batch update from the buffer, then
+      ``(s_t, a_t, h_t)`` is appended; if ``t mod b == 0``, a batch update.
+      Batch updates regress onto the stored targets ``clip(a + e h)``.
+    * BD-COACH: if ``h_t != 0``, ``(s_t, a_t, h_t)`` is appended and the
+      policy gets its single update; if ``h_t != 0`` or ``t mod b == 0``, the
+      human model is updated from a mini-batch of the buffer, then the policy
+      is updated on the states of that mini-batch with the human model's
+      labels ``clip(pi(s) + e H(s, pi(s)))``.
+
+    Batch updates start once the buffer holds a mini-batch. Every update is
+    one optimizer (Adam) step.
+
+    Args:
+        method: ``"d_coach"`` or ``"bd_coach"``.
+        policy: the policy module (also the one acting in the environment).
+        buffer: the corrections buffer (see :func:`~torchrl_coach.make_correction_buffer`).
+        error_magnitude: ``e``, scalar or one value per action dimension.
+        action_spec: bounds that clip the corrected actions.
+        human_model: ``H(s, a)``, required for BD-COACH.
+        buffer_sampling_rate: ``b``, steps between scheduled batch updates (thesis: 10).
+        policy_lr, human_model_lr: Adam learning rates (thesis: 1e-3 both).
+        observation_key, action_key: where ``s_t`` and ``a_t`` are in a step.
+        feedback_key: where ``h_t`` is in a step (as the teacher transform
+            writes it: ``("next", "feedback")``).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_coach import (
+        ...     CoachUpdater, make_correction_buffer, make_human_model, make_policy)
+        >>> policy, human_model = make_policy(6, 4), make_human_model(6, 4)
+        >>> updater = CoachUpdater(
+        ...     "bd_coach", policy=policy, human_model=human_model,
+        ...     buffer=make_correction_buffer(100, batch_size=2), error_magnitude=0.1)
+        >>> step = TensorDict(observation=torch.randn(6), action=torch.zeros(4))
+        >>> step["next", "feedback"] = torch.tensor([1.0, 0.0, 0.0, -1.0])
+        >>> updater.step(step)
+        {'corrected': True, 'single_update': True, 'human_model_update': False, 'policy_batch_update': 0}
+        >>> updater.step(step)["human_model_update"]
+        True
+    """
+
+    def __init__(
+        self,
+        method: Method | str,
+        *,
+        policy: TensorDictModule,
+        buffer: TensorDictReplayBuffer,
+        error_magnitude: float | torch.Tensor | list[float],
+        action_spec: TensorSpec | None = None,
+        human_model: TensorDictModule | None = None,
+        buffer_sampling_rate: int = 10,
+        policy_lr: float = 1e-3,
+        human_model_lr: float = 1e-3,
+        observation_key: NestedKey = "observation",
+        action_key: NestedKey = "action",
+        feedback_key: NestedKey = ("next", "feedback"),
+    ) -> None:
+        self.method = check_method(method)
+        if self.method == "bd_coach" and human_model is None:
+            raise ValueError("method='bd_coach' needs a human_model (H(s, a)).")
+        if not isinstance(buffer_sampling_rate, int) or buffer_sampling_rate < 1:
+            raise ValueError(
+                f"buffer_sampling_rate (b) must be a positive integer, got {buffer_sampling_rate!r}."
+            )
+        for name, lr in (("policy_lr", policy_lr), ("human_model_lr", human_model_lr)):
+            if not lr > 0:
+                raise ValueError(f"{name} must be > 0, got {lr}.")
+        self.policy = policy
+        self.human_model = human_model if self.method == "bd_coach" else None
+        self.buffer = buffer
+        self.b = buffer_sampling_rate
+        self.observation_key = observation_key
+        self.action_key = action_key
+        self.feedback_key = feedback_key
+
+        self.policy_loss = CorrectivePolicyLoss(
+            policy, error_magnitude=error_magnitude, action_spec=action_spec
+        )
+        self.policy_optimizer = _adam(policy.parameters(), policy_lr)
+        if self.human_model is not None:
+            self.human_model_loss = HumanModelLoss(self.human_model)
+            self.policy_batch_loss = CorrectivePolicyLoss(
+                policy,
+                error_magnitude=error_magnitude,
+                action_spec=action_spec,
+                human_model=self.human_model,
+            )
+            self.human_model_optimizer = _adam(self.human_model.parameters(), human_model_lr)
+        else:
+            self.human_model_loss = None
+            self.policy_batch_loss = self.policy_loss
+            self.human_model_optimizer = None
+
+        self.t = 0
+        self.counts = {"single": 0, "human_model": 0, "policy_batch": 0, "corrections": 0}
+        self._loss_sums: dict[str, torch.Tensor] = {}
+        self._loss_counts: dict[str, int] = {}
+
+    # --- the schedule ------------------------------------------------------------------
+    @property
+    def batch_size(self) -> int:
+        return self.buffer.batch_size
+
+    def _can_sample(self) -> bool:
+        return len(self.buffer) >= self.buffer.batch_size
+
+    def step(self, transition: TensorDictBase) -> dict[str, Any]:
+        """Applies the algorithm to one time step ``t`` (``transition`` has one element)."""
+        if transition.numel() != 1:
+            raise ValueError(
+                f"CoachUpdater.step takes one time step, got a batch of {transition.numel()}; "
+                "use update() for several steps in order."
+            )
+        self.t += 1
+        t = self.t
+        correction = self._correction(transition.reshape(()))
+        corrected = correction is not None
+        info = {
+            "corrected": corrected,
+            "single_update": False,
+            "human_model_update": False,
+            "policy_batch_update": 0,
+        }
+        if self.method == "bd_coach":
+            if corrected:
+                self.buffer.add(correction)
+                self._single_update(correction)
+                info["single_update"] = True
+            if (corrected or t % self.b == 0) and self._can_sample():
+                self._bd_batch_update()
+                info["human_model_update"] = True
+                info["policy_batch_update"] = 1
+        else:
+            if corrected:
+                self._single_update(correction)
+                info["single_update"] = True
+                if self._can_sample():
+                    self._d_batch_update()
+                    info["policy_batch_update"] += 1
+                self.buffer.add(correction)
+            if t % self.b == 0 and self._can_sample():
+                self._d_batch_update()
+                info["policy_batch_update"] += 1
+        return info
+
+    def update(self, transitions: TensorDictBase) -> list[dict[str, Any]]:
+        """Applies :meth:`step` to each time step of ``transitions``, in order."""
+        return [self.step(tr) for tr in transitions.reshape(-1).unbind(0)]
+
+    # --- the updates -------------------------------------------------------------------
+    def _correction(self, transition: TensorDictBase) -> TensorDictBase | None:
+        h = transition.get(self.feedback_key)
+        if not bool((h != 0).any()):
+            return None
+        self.counts["corrections"] += 1
+        return TensorDict(
+            {
+                "observation": transition.get(self.observation_key),
+                "action": transition.get(self.action_key),
+                "feedback": h,
+            },
+            batch_size=[],
+        )
+
+    def _optimize(self, name: str, loss: torch.Tensor, optimizer: torch.optim.Optimizer) -> None:
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        loss = loss.detach()
+        if name in self._loss_sums:
+            self._loss_sums[name] += loss
+            self._loss_counts[name] += 1
+        else:
+            self._loss_sums[name] = loss.clone()
+            self._loss_counts[name] = 1
+
+    def _single_update(self, correction: TensorDictBase) -> None:
+        loss = self.policy_loss(correction.unsqueeze(0))["loss_policy"]
+        self._optimize("loss_single_update", loss, self.policy_optimizer)
+        self.counts["single"] += 1
+
+    def _d_batch_update(self) -> None:
+        batch = self.buffer.sample()
+        loss = self.policy_loss(batch)["loss_policy"]
+        self._optimize("loss_batch_update", loss, self.policy_optimizer)
+        self.counts["policy_batch"] += 1
+
+    def _bd_batch_update(self) -> None:
+        batch = self.buffer.sample()
+        loss = self.human_model_loss(batch)["loss_human_model"]
+        self._optimize("loss_human_model", loss, self.human_model_optimizer)
+        self.counts["human_model"] += 1
+        # The same replayed states, labelled by the freshly updated human model.
+        loss = self.policy_batch_loss(batch.select(self.observation_key))["loss_policy"]
+        self._optimize("loss_batch_update", loss, self.policy_optimizer)
+        self.counts["policy_batch"] += 1
+
+    # --- reporting and checkpoints -------------------------------------------------------
+    def pop_losses(self) -> dict[str, float]:
+        """Mean of each loss since the last call (and resets the means)."""
+        out = {k: float(v) / self._loss_counts[k] for k, v in self._loss_sums.items()}
+        self._loss_sums.clear()
+        self._loss_counts.clear()
+        return out
+
+    def state_dict(self) -> dict[str, Any]:
+        """Networks, optimizers and counters (the buffer is saved on its own)."""
+        state = {
+            "method": self.method,
+            "t": self.t,
+            "counts": dict(self.counts),
+            "policy": self.policy.state_dict(),
+            "policy_optimizer": self.policy_optimizer.state_dict(),
+        }
+        if self.human_model is not None:
+            state["human_model"] = self.human_model.state_dict()
+            state["human_model_optimizer"] = self.human_model_optimizer.state_dict()
+        return state
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        if state.get("method") != self.method:
+            raise ValueError(
+                f"checkpoint is for method {state.get('method')!r}, this updater runs {self.method!r}."
+            )
+        self.policy.load_state_dict(state["policy"])
+        self.policy_optimizer.load_state_dict(state["policy_optimizer"])
+        if self.human_model is not None:
+            self.human_model.load_state_dict(state["human_model"])
+            self.human_model_optimizer.load_state_dict(state["human_model_optimizer"])
+        self.t = int(state["t"])
+        self.counts = dict(state["counts"])
