@@ -9,6 +9,12 @@ The pieces, each usable on its own in a training loop of your own:
 * :class:`CoachUpdater`: the D-COACH / BD-COACH update schedule.
 """
 
+# tensordict asks importlib whether pandas exists every time a TensorDictModule
+# writes its output (TensorDict.from_any); without pandas that is a file-system
+# search of ~0.1 ms per call, several times per training step. Once pandas is
+# imported the question is answered from sys.modules.
+import pandas  # noqa: F401
+
 from torchrl_coach.buffer import make_correction_buffer
 from torchrl_coach.corrective_loss import CorrectivePolicyLoss, corrective_target
 from torchrl_coach.human_model_loss import HumanModelLoss

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModule, dispatch
 from tensordict.utils import NestedKey
 from torchrl.data import TensorSpec
@@ -55,6 +56,11 @@ class CorrectivePolicyLoss(LossModule):
             Without it, ``action_low``/``action_high`` are used.
         action_low, action_high: bounds of the target. Default to -1 and 1.
         human_model: BD-COACH's human model, to label replayed states.
+        functional: whether the modules are functionalized (parameters held
+            in ``actor_network_params``/``human_model_params``, swappable and
+            stackable with ``to_module``/``vmap``, as in TorchRL's losses).
+            ``False`` calls the modules as they are, saving the parameter swap
+            on the per-step hot path. Defaults to ``True``.
 
     Examples:
         >>> import torch
@@ -92,7 +98,11 @@ class CorrectivePolicyLoss(LossModule):
     out_keys = ["loss_policy"]
 
     actor_network: TensorDictModule
+    actor_network_params: TensorDictParams | None
+    target_actor_network_params: TensorDictParams | None
     human_model: TensorDictModule | None
+    human_model_params: TensorDictParams | None
+    target_human_model_params: TensorDictParams | None
 
     def __init__(
         self,
@@ -103,7 +113,9 @@ class CorrectivePolicyLoss(LossModule):
         action_low: torch.Tensor | float = -1.0,
         action_high: torch.Tensor | float = 1.0,
         human_model: TensorDictModule | None = None,
+        functional: bool = True,
     ) -> None:
+        self._functional = functional
         super().__init__()
         e = _as_vector(error_magnitude, "error_magnitude")
         if not bool((e > 0).all()) or not bool(torch.isfinite(e).all()):
@@ -113,11 +125,26 @@ class CorrectivePolicyLoss(LossModule):
         self.register_buffer("error_magnitude", e)
         self.register_buffer("action_low", _as_vector(action_low, "action_low"))
         self.register_buffer("action_high", _as_vector(action_high, "action_high"))
-        self.convert_to_functional(actor_network, "actor_network")
-        if human_model is not None:
+        if functional:
+            self.convert_to_functional(actor_network, "actor_network")
+        else:
+            self.actor_network = actor_network
+            self.actor_network_params = None
+        if human_model is not None and functional:
             self.convert_to_functional(human_model, "human_model")
         else:
-            self.human_model = None
+            self.human_model = human_model
+            self.human_model_params = None
+
+    @property
+    def functional(self) -> bool:
+        return self._functional
+
+    def _params(self, name: str):
+        params = getattr(self, f"{name}_params")
+        if params is None:
+            return contextlib.nullcontext()
+        return params.to_module(getattr(self, name))
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass
@@ -142,7 +169,8 @@ class CorrectivePolicyLoss(LossModule):
                     *(k for k in self.human_model.in_keys if k != self.tensor_keys.action)
                 )
                 inputs.set(self.tensor_keys.action, action)
-                with self.human_model_params.detach().to_module(self.human_model):
+                # no_grad: the human model is only read here, never trained.
+                with self._params("human_model"):
                     feedback = self.human_model(inputs).get(self.tensor_keys.predicted_feedback)
             else:
                 action = tensordict.get(self.tensor_keys.action)
@@ -154,7 +182,7 @@ class CorrectivePolicyLoss(LossModule):
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         inputs = tensordict.select(*self.actor_network.in_keys)
-        with self.actor_network_params.to_module(self.actor_network):
+        with self._params("actor_network"):
             predicted = self.actor_network(inputs).get(self.tensor_keys.action)
         target = self.target(tensordict, predicted)
         loss = 0.5 * (predicted - target).pow(2).mean()

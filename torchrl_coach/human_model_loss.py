@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModule, dispatch
 from tensordict.utils import NestedKey
 from torchrl.objectives.common import LossModule
@@ -21,6 +22,13 @@ class HumanModelLoss(LossModule):
         human_model: a module reading the state and action keys (by default
             ``"observation"`` and ``"action"``) and writing the predicted
             feedback in ``[-1, 1]`` at the ``predicted_feedback`` key.
+
+    Keyword Args:
+        functional: whether the module is functionalized (its parameters held
+            in ``human_model_params``, as in TorchRL's losses, which lets them
+            be swapped or stacked with ``to_module``/``vmap``). ``False`` calls
+            the module as it is, which saves the parameter swap at every call
+            on the per-step hot path. Defaults to ``True``.
 
     Examples:
         >>> import torch
@@ -58,10 +66,21 @@ class HumanModelLoss(LossModule):
     out_keys = ["loss_human_model"]
 
     human_model: TensorDictModule
+    human_model_params: TensorDictParams | None
+    target_human_model_params: TensorDictParams | None
 
-    def __init__(self, human_model: TensorDictModule) -> None:
+    def __init__(self, human_model: TensorDictModule, *, functional: bool = True) -> None:
+        self._functional = functional
         super().__init__()
-        self.convert_to_functional(human_model, "human_model")
+        if functional:
+            self.convert_to_functional(human_model, "human_model")
+        else:
+            self.human_model = human_model
+            self.human_model_params = None
+
+    @property
+    def functional(self) -> bool:
+        return self._functional
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass
@@ -74,7 +93,11 @@ class HumanModelLoss(LossModule):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         feedback = tensordict.get(self.tensor_keys.feedback)
         inputs = tensordict.select(*self.human_model.in_keys)
-        with self.human_model_params.to_module(self.human_model):
+        with (
+            self.human_model_params.to_module(self.human_model)
+            if self.functional
+            else contextlib.nullcontext()
+        ):
             predicted = self.human_model(inputs).get(self.tensor_keys.predicted_feedback)
         loss = human_model_loss(predicted, feedback)
         return TensorDict({"loss_human_model": loss}, batch_size=[])

@@ -180,10 +180,10 @@ class SimulatedTeacher(Teacher):
         agent = tensordict.get(self.action_key)
         expert = self.oracle.action(tensordict).to(agent)
         diff = expert - agent
-        h = torch.sign(diff) * (diff.abs() > self.epsilon)
         give = self._draw(tensordict.batch_size) < self.probability()
         self.t += 1
-        return h * give.unsqueeze(-1).to(h.dtype)
+        keep = (diff.abs() > self.epsilon) & give.unsqueeze(-1)
+        return torch.where(keep, torch.sign(diff), torch.zeros_like(diff))
 
     def reset(self, mask: torch.Tensor | None = None) -> None:
         self.oracle.reset(mask)

@@ -9,6 +9,7 @@ acts at step ``t`` has then absorbed every update of the steps before ``t``.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any, Literal
 
 import torch
@@ -30,6 +31,49 @@ def check_method(method: str) -> str:
     if name not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {list(METHODS)}.")
     return name
+
+
+@dataclass(frozen=True)
+class StepPlan:
+    """The updates of one time step, in the order they are made.
+
+    Each field is a bool, or a bool tensor with one entry per run when
+    planning several independent runs at once.
+    """
+
+    single_update: Any
+    batch_before_append: Any
+    append: Any
+    batch_update: Any
+
+
+def plan_step(
+    method: str, t: int, corrected: Any, buffer_len: Any, batch_size: int, b: int
+) -> StepPlan:
+    """Which updates Algorithm 3 (D-COACH) or 4 (BD-COACH) makes at step ``t``.
+
+    ``corrected`` says whether ``h_t != 0`` and ``buffer_len`` is the buffer's
+    size before step ``t``; both may be tensors (one entry per run), and the
+    plan is then made elementwise. Batch updates need a full mini-batch in the
+    buffer.
+    """
+    scheduled = t % b == 0
+    ready_after_append = (buffer_len + corrected) >= batch_size
+    if method == "bd_coach":
+        # Algorithm 4: lines 7-12, then lines 13-18 on a correction or every b steps.
+        return StepPlan(
+            single_update=corrected,
+            batch_before_append=corrected & False,
+            append=corrected,
+            batch_update=(corrected | scheduled) & ready_after_append,
+        )
+    # Algorithm 3: lines 7-13 (batch update before the append), then lines 14-16.
+    return StepPlan(
+        single_update=corrected,
+        batch_before_append=corrected & (buffer_len >= batch_size),
+        append=corrected,
+        batch_update=scheduled & ready_after_append,
+    )
 
 
 def _adam(params, lr: float) -> torch.optim.Adam:
@@ -121,17 +165,20 @@ class CoachUpdater:
         self.action_key = action_key
         self.feedback_key = feedback_key
 
+        # functional=False: the losses call the very modules that act in the
+        # environment, with no parameter swap on every update.
         self.policy_loss = CorrectivePolicyLoss(
-            policy, error_magnitude=error_magnitude, action_spec=action_spec
+            policy, error_magnitude=error_magnitude, action_spec=action_spec, functional=False
         )
         self.policy_optimizer = _adam(policy.parameters(), policy_lr)
         if self.human_model is not None:
-            self.human_model_loss = HumanModelLoss(self.human_model)
+            self.human_model_loss = HumanModelLoss(self.human_model, functional=False)
             self.policy_batch_loss = CorrectivePolicyLoss(
                 policy,
                 error_magnitude=error_magnitude,
                 action_spec=action_spec,
                 human_model=self.human_model,
+                functional=False,
             )
             self.human_model_optimizer = _adam(self.human_model.parameters(), human_model_lr)
         else:
@@ -149,9 +196,6 @@ class CoachUpdater:
     def batch_size(self) -> int:
         return self.buffer.batch_size
 
-    def _can_sample(self) -> bool:
-        return len(self.buffer) >= self.buffer.batch_size
-
     def step(self, transition: TensorDictBase) -> dict[str, Any]:
         """Applies the algorithm to one time step ``t`` (``transition`` has one element)."""
         if transition.numel() != 1:
@@ -160,36 +204,27 @@ class CoachUpdater:
                 "use update() for several steps in order."
             )
         self.t += 1
-        t = self.t
         correction = self._correction(transition.reshape(()))
         corrected = correction is not None
-        info = {
+        plan = plan_step(
+            self.method, self.t, corrected, len(self.buffer), self.buffer.batch_size, self.b
+        )
+        # Order valid for both algorithms: BD-COACH's single update reads no
+        # buffer, so appending before or after it is the same.
+        if plan.single_update:
+            self._single_update(correction)
+        if plan.batch_before_append:
+            self._batch_update()
+        if plan.append:
+            self.buffer.add(correction)
+        if plan.batch_update:
+            self._batch_update()
+        return {
             "corrected": corrected,
-            "single_update": False,
-            "human_model_update": False,
-            "policy_batch_update": 0,
+            "single_update": bool(plan.single_update),
+            "human_model_update": bool(plan.batch_update) and self.method == "bd_coach",
+            "policy_batch_update": int(plan.batch_before_append) + int(plan.batch_update),
         }
-        if self.method == "bd_coach":
-            if corrected:
-                self.buffer.add(correction)
-                self._single_update(correction)
-                info["single_update"] = True
-            if (corrected or t % self.b == 0) and self._can_sample():
-                self._bd_batch_update()
-                info["human_model_update"] = True
-                info["policy_batch_update"] = 1
-        else:
-            if corrected:
-                self._single_update(correction)
-                info["single_update"] = True
-                if self._can_sample():
-                    self._d_batch_update()
-                    info["policy_batch_update"] += 1
-                self.buffer.add(correction)
-            if t % self.b == 0 and self._can_sample():
-                self._d_batch_update()
-                info["policy_batch_update"] += 1
-        return info
 
     def update(self, transitions: TensorDictBase) -> list[dict[str, Any]]:
         """Applies :meth:`step` to each time step of ``transitions``, in order."""
@@ -227,14 +262,13 @@ class CoachUpdater:
         self._optimize("loss_single_update", loss, self.policy_optimizer)
         self.counts["single"] += 1
 
-    def _d_batch_update(self) -> None:
+    def _batch_update(self) -> None:
         batch = self.buffer.sample()
-        loss = self.policy_loss(batch)["loss_policy"]
-        self._optimize("loss_batch_update", loss, self.policy_optimizer)
-        self.counts["policy_batch"] += 1
-
-    def _bd_batch_update(self) -> None:
-        batch = self.buffer.sample()
+        if self.human_model is None:  # D-COACH: regress onto the stored clip(a + e h)
+            loss = self.policy_loss(batch)["loss_policy"]
+            self._optimize("loss_batch_update", loss, self.policy_optimizer)
+            self.counts["policy_batch"] += 1
+            return
         loss = self.human_model_loss(batch)["loss_human_model"]
         self._optimize("loss_human_model", loss, self.human_model_optimizer)
         self.counts["human_model"] += 1

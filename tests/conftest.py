@@ -1,0 +1,15 @@
+import os
+import warnings
+
+# Headless rendering and input for every test (MuJoCo through OSMesa, pygame dummy drivers).
+os.environ.setdefault("MUJOCO_GL", "osmesa")
+os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
+os.environ.setdefault("WANDB_MODE", "offline")
+os.environ.setdefault("WANDB_SILENT", "true")
+warnings.filterwarnings("ignore", category=UserWarning, module="torchrl")
+
+import torch  # noqa: E402
+
+torch.set_num_threads(1)

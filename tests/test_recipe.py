@@ -1,0 +1,105 @@
+"""End-to-end runs of recipes/train.py, as a user types them."""
+
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from torchrl_coach.envs import make_env
+from torchrl_coach.experiment import evaluate, load_policy
+from torchrl_coach.tracking import read_scalars
+
+ROOT = Path(__file__).resolve().parents[1]
+EVAL_COLUMNS = {
+    "step",
+    "episode",
+    "success_rate",
+    "feedback_rate",
+    "cumulative_corrections",
+    "buffer_size",
+    "loss_single_update",
+    "loss_batch_update",
+}
+
+
+def train(tmp_path, *overrides, check=True):
+    env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true"}
+    env.pop("WANDB_API_KEY", None)
+    cmd = [
+        sys.executable,
+        str(ROOT / "recipes" / "train.py"),
+        f"hydra.run.dir={tmp_path}",
+        "progress=false",
+        *overrides,
+    ]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
+    if check:
+        assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc
+
+
+@pytest.mark.parametrize("method", ["bd_coach", "d_coach"])
+def test_short_run_logs_and_saves(tmp_path, method):
+    train(tmp_path, f"method={method}", "total_steps=1500", "eval_interval=750")
+    evals = read_scalars(tmp_path, prefix="eval/")
+    assert list(evals) == [750, 1500]
+    columns = EVAL_COLUMNS | ({"loss_human_model"} if method == "bd_coach" else set())
+    for row in evals.values():
+        assert columns <= set(row), columns - set(row)
+        assert all(math.isfinite(v) for v in row.values())
+        assert 0.0 <= row["success_rate"] <= 1.0
+    last = evals[1500]
+    assert 0 < last["cumulative_corrections"] <= 1500
+    assert last["buffer_size"] == min(last["cumulative_corrections"], 15000)
+    episodes = read_scalars(tmp_path, prefix="episode/")
+    assert episodes and all(0 <= r["feedback_rate"] <= 100 for r in episodes.values())
+    # the saved policy loads and runs again
+    policy, human_model, meta = load_policy(tmp_path)
+    assert meta["task"] == "plate-slide" and meta["method"] == method
+    assert (human_model is not None) == (method == "bd_coach")
+    result = evaluate(policy, make_env("plate-slide", seed=5), episodes=1)
+    assert 0.0 <= result["success_rate"] <= 1.0
+    assert (tmp_path / "checkpoint.pt").is_file()
+
+
+def test_wandb_offline_run(tmp_path):
+    train(tmp_path, "logger=wandb", "total_steps=600", "eval_interval=300")
+    runs = list((tmp_path / "wandb").glob("offline-run-*"))
+    assert len(runs) == 1, list(tmp_path.rglob("*"))[:20]
+    files = list(runs[0].glob("*.wandb"))
+    assert files and files[0].stat().st_size > 0
+    history = files[0].read_bytes()
+    assert b"eval/success_rate" in history and b"eval/feedback_rate" in history
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("env=plate_slide env.name=plate-slide-side", "unknown task"),
+        ("method.name=coach", "unknown method"),
+        ("error_magnitude=0", "e must be > 0"),
+        ("error_magnitude=-0.1", "e must be > 0"),
+        ("buffer_size=10", "buffer_size=10"),
+        ("teacher.alpha=1.5", "teacher.alpha"),
+        ("teacher.tau=-1", "teacher.tau"),
+        ("observation=pixels", "observation"),
+    ],
+)
+def test_bad_config_fails_before_training(tmp_path, override, message):
+    proc = train(tmp_path, *override.split(), check=False)
+    assert proc.returncode != 0
+    assert message in proc.stderr, proc.stderr[-2000:]
+    assert not (tmp_path / "logs").exists()  # nothing was started
+
+
+def test_loading_a_malformed_checkpoint_is_refused(tmp_path):
+    (tmp_path / "models.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="not a readable checkpoint"):
+        load_policy(tmp_path)
+    torch.save({"something": 1}, tmp_path / "models.pt")
+    with pytest.raises(ValueError, match="not a torchrl_coach checkpoint"):
+        load_policy(tmp_path)

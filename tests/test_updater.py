@@ -1,0 +1,159 @@
+import copy
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from torchrl_coach import CoachUpdater, make_correction_buffer, make_human_model, make_policy
+from torchrl_coach.updater import plan_step
+
+H = torch.tensor([1.0, 0.0, -1.0])
+ZERO = torch.zeros(3)
+
+
+def transition(h):
+    td = TensorDict(observation=torch.randn(5), action=torch.rand(3) * 2 - 1)
+    td["next", "feedback"] = h
+    return td
+
+
+def make(method, b=3, batch_size=2):
+    torch.manual_seed(0)
+    policy, human_model = make_policy(5, 3), make_human_model(5, 3)
+    updater = CoachUpdater(
+        method,
+        policy=policy,
+        human_model=human_model,
+        buffer=make_correction_buffer(100, batch_size=batch_size),
+        error_magnitude=0.1,
+        buffer_sampling_rate=b,
+    )
+    sampled_at = []
+    sample = updater.buffer.sample
+
+    def recording_sample(*args, **kwargs):
+        sampled_at.append(len(updater.buffer))
+        return sample(*args, **kwargs)
+
+    updater.buffer.sample = recording_sample
+    return updater, sampled_at
+
+
+# feedback at t = 1..9: corrections at t = 1, 4, 5, 7, 9; b = 3 schedules t = 3, 6, 9.
+SEQUENCE = [H, ZERO, ZERO, H, H, ZERO, H, ZERO, H]
+
+
+def summary(info):
+    return (info["single_update"], info["human_model_update"], info["policy_batch_update"])
+
+
+def test_bd_coach_schedule():
+    updater, sampled_at = make("bd_coach")
+    got = [summary(updater.step(transition(h))) for h in SEQUENCE]
+    assert got == [
+        (True, False, 0),  # t=1 corrected, but the buffer holds 1 < 2
+        (False, False, 0),  # t=2 nothing
+        (False, False, 0),  # t=3 scheduled, still 1 < 2 in the buffer
+        (True, True, 1),  # t=4 corrected: appended (2), single, H then pi batch updates
+        (True, True, 1),  # t=5 corrected
+        (False, True, 1),  # t=6 scheduled only
+        (True, True, 1),  # t=7 corrected
+        (False, False, 0),  # t=8 nothing
+        (True, True, 1),  # t=9 corrected and scheduled: one batch update, not two
+    ]
+    # BD-COACH appends before sampling: the new correction is replayable at once.
+    assert sampled_at == [2, 3, 3, 4, 5]
+    assert updater.counts == {"single": 5, "human_model": 5, "policy_batch": 5, "corrections": 5}
+
+
+def test_d_coach_schedule():
+    updater, sampled_at = make("d_coach")
+    got = [summary(updater.step(transition(h))) for h in SEQUENCE]
+    assert got == [
+        (True, False, 0),  # t=1 corrected: single; buffer empty, then appended (1)
+        (False, False, 0),
+        (False, False, 0),  # t=3 scheduled, 1 < 2
+        (True, False, 0),  # t=4 corrected: 1 < 2 before the append, appended (2)
+        (True, False, 1),  # t=5 corrected: batch update from the 2 old corrections, append (3)
+        (False, False, 1),  # t=6 scheduled
+        (True, False, 1),  # t=7 corrected
+        (False, False, 0),
+        (True, False, 2),  # t=9 corrected (line 11) and scheduled (line 15)
+    ]
+    # line 11 samples before line 12 appends: t=5 sees 2 entries, t=6 3, t=7 3 (its own
+    # correction not yet in), t=9 4 before its append and 5 for the scheduled update.
+    assert sampled_at == [2, 3, 3, 4, 5]
+
+
+@pytest.mark.parametrize("method", ["bd_coach", "d_coach"])
+def test_no_update_leaves_everything_bit_identical(method):
+    updater, _ = make(method, b=1000)
+    for h in [H, H, H]:  # fill the buffer and create optimizer state
+        updater.step(transition(h))
+    params = copy.deepcopy(updater.policy.state_dict())
+    hm = copy.deepcopy(updater.human_model.state_dict()) if updater.human_model else None
+    opt = copy.deepcopy(updater.policy_optimizer.state_dict())
+    info = updater.step(transition(ZERO))
+    assert summary(info) == (False, False, 0)
+    for k, v in updater.policy.state_dict().items():
+        assert torch.equal(v, params[k])
+    if hm is not None:
+        for k, v in updater.human_model.state_dict().items():
+            assert torch.equal(v, hm[k])
+    for k, v in updater.policy_optimizer.state_dict()["state"].items():
+        for name, value in v.items():
+            assert torch.equal(value, opt["state"][k][name])
+
+
+def test_single_update_moves_policy_towards_target():
+    updater, _ = make("bd_coach", b=1000, batch_size=50)
+    obs = torch.randn(5)
+    with torch.no_grad():
+        a = updater.policy(TensorDict(observation=obs))["action"].clone()
+    td = TensorDict(observation=obs, action=a)
+    td["next", "feedback"] = H
+    before = updater.human_model.state_dict()["module.0.weight"].clone()
+    updater.step(td)
+    with torch.no_grad():
+        a_after = updater.policy(TensorDict(observation=obs))["action"]
+    # feedback +1 on dim 0, -1 on dim 2: the action moved that way
+    assert a_after[0] > a[0] and a_after[2] < a[2]
+    # buffer too small for a batch update: the human model did not change
+    assert torch.equal(updater.human_model.state_dict()["module.0.weight"], before)
+
+
+def test_plan_step_is_elementwise():
+    corrected = torch.tensor([True, False, False, True])
+    buffer_len = torch.tensor([5, 5, 0, 0])
+    plan = plan_step("bd_coach", 10, corrected, buffer_len, batch_size=2, b=10)
+    assert plan.batch_update.tolist() == [True, True, False, False]
+    plan = plan_step("d_coach", 7, corrected, buffer_len, batch_size=2, b=10)
+    assert plan.batch_before_append.tolist() == [True, False, False, False]
+    assert plan.batch_update.tolist() == [False, False, False, False]
+
+
+def test_bad_arguments():
+    policy = make_policy(5, 3)
+    buffer = make_correction_buffer(10, batch_size=2)
+    with pytest.raises(ValueError, match="needs a human_model"):
+        CoachUpdater("bd_coach", policy=policy, buffer=buffer, error_magnitude=0.1)
+    with pytest.raises(ValueError, match="unknown method"):
+        CoachUpdater("coach", policy=policy, buffer=buffer, error_magnitude=0.1)
+    with pytest.raises(ValueError, match="buffer_sampling_rate"):
+        CoachUpdater(
+            "d_coach", policy=policy, buffer=buffer, error_magnitude=0.1, buffer_sampling_rate=0
+        )
+
+
+def test_state_dict_round_trip():
+    a, _ = make("bd_coach")
+    for h in SEQUENCE:
+        a.step(transition(h))
+    b, _ = make("bd_coach")
+    b.load_state_dict(a.state_dict())
+    assert b.t == a.t and b.counts == a.counts
+    for k, v in a.human_model.state_dict().items():
+        assert torch.equal(v, b.human_model.state_dict()[k])
+    with pytest.raises(ValueError, match="method"):
+        c, _ = make("d_coach")
+        c.load_state_dict(a.state_dict())
