@@ -18,11 +18,16 @@ import hydra
 import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
-from torchrl.collectors import Collector
 from tqdm import tqdm
 
 from torchrl_coach.checkpoint import save_checkpoint
-from torchrl_coach.experiment import build_run, evaluate, save_models, validate_config
+from torchrl_coach.experiment import (
+    build_run,
+    evaluate,
+    make_collector,
+    save_models,
+    validate_config,
+)
 from torchrl_coach.teachers import SimulatedTeacher
 from torchrl_coach.tracking import finish, log_metrics, make_loggers
 
@@ -36,18 +41,7 @@ def main(cfg: DictConfig) -> dict:
     loggers = make_loggers(cfg, run_dir, name=run_dir.name)
     OmegaConf.save(cfg, run_dir / "config.yaml")
 
-    # frames_per_batch=1: the policy that acts at step t has absorbed every
-    # update of the steps before t, as in Algorithms 3 and 4.
-    collector = Collector(
-        run.env,
-        run.policy,
-        frames_per_batch=1,
-        total_frames=int(cfg.total_steps),
-        return_same_td=True,
-        track_traj_ids=False,
-        split_trajs=False,
-        trust_policy=True,
-    )
+    collector = make_collector(run, int(cfg.total_steps))  # one step per batch
     episode, episode_steps, episode_corrections = 0, 0, 0
     interval_steps, interval_corrections = 0, 0
     last_eval: dict = {"success_rate": float("nan")}

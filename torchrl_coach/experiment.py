@@ -16,6 +16,7 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict.nn import TensorDictModule
+from torchrl.collectors import Collector
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.envs import EnvBase, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -184,6 +185,26 @@ def build_run(
         buffer=buffer,
         updater=updater,
         meta=run_meta(cfg, observation_dim, action_dim),
+    )
+
+
+def make_collector(run: Run, total_steps: int) -> Collector:
+    """A TorchRL collector of one step per batch over the run's env and policy.
+
+    One frame per batch: the policy that acts at step ``t`` has absorbed every
+    update of the steps before ``t``, as Algorithms 3 and 4 require. The
+    options skip the bookkeeping a one-step-at-a-time loop has no use for
+    (trajectory ids, splitting, policy-output checks).
+    """
+    return Collector(
+        run.env,
+        run.policy,
+        frames_per_batch=1,
+        total_frames=int(total_steps),
+        return_same_td=True,
+        track_traj_ids=False,
+        split_trajs=False,
+        trust_policy=True,
     )
 
 

@@ -159,7 +159,8 @@ class SimulatedTeacher(Teacher):
 
     def probability(self, step: int | None = None) -> float:
         """``P_h`` at ``step`` (default: the current step)."""
-        return float(feedback_probability(self.t if step is None else step, self.alpha, self.tau))
+        # math.exp: this runs at every environment step, a tensor op costs more.
+        return self.alpha * math.exp(-self.tau * (self.t if step is None else step))
 
     def _draw(self, batch_shape: torch.Size) -> torch.Tensor:
         n = max(1, batch_shape.numel())

@@ -204,7 +204,7 @@ class CoachUpdater:
                 "use update() for several steps in order."
             )
         self.t += 1
-        correction = self._correction(transition.reshape(()))
+        correction = self._correction(transition)
         corrected = correction is not None
         plan = plan_step(
             self.method, self.t, corrected, len(self.buffer), self.buffer.batch_size, self.b
@@ -216,7 +216,7 @@ class CoachUpdater:
         if plan.batch_before_append:
             self._batch_update()
         if plan.append:
-            self.buffer.add(correction)
+            self.buffer.extend(correction)
         if plan.batch_update:
             self._batch_update()
         return {
@@ -232,18 +232,19 @@ class CoachUpdater:
 
     # --- the updates -------------------------------------------------------------------
     def _correction(self, transition: TensorDictBase) -> TensorDictBase | None:
+        """``(s_t, a_t, h_t)`` as a batch of one, or ``None`` where ``h_t = 0``."""
         h = transition.get(self.feedback_key)
-        if not bool((h != 0).any()):
+        if not bool(h.any()):
             return None
         self.counts["corrections"] += 1
-        return TensorDict(
-            {
-                "observation": transition.get(self.observation_key),
-                "action": transition.get(self.action_key),
-                "feedback": h,
-            },
-            batch_size=[],
-        )
+        values = {
+            "observation": transition.get(self.observation_key),
+            "action": transition.get(self.action_key),
+            "feedback": h,
+        }
+        # Whatever the batch shape of a one-step transition ([] or [1]), store a batch of 1.
+        nb = transition.batch_dims
+        return TensorDict({k: v.reshape(1, *v.shape[nb:]) for k, v in values.items()}, [1])
 
     def _optimize(self, name: str, loss: torch.Tensor, optimizer: torch.optim.Optimizer) -> None:
         optimizer.zero_grad(set_to_none=True)
@@ -258,7 +259,7 @@ class CoachUpdater:
             self._loss_counts[name] = 1
 
     def _single_update(self, correction: TensorDictBase) -> None:
-        loss = self.policy_loss(correction.unsqueeze(0))["loss_policy"]
+        loss = self.policy_loss(correction)["loss_policy"]
         self._optimize("loss_single_update", loss, self.policy_optimizer)
         self.counts["single"] += 1
 

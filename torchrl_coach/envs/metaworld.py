@@ -188,12 +188,15 @@ class MetaWorldOracle(Oracle):
 
     def action(self, tensordict: TensorDictBase) -> torch.Tensor:
         state = tensordict.get(self.state_key).detach().cpu().numpy()
-        flat = state.reshape(-1, state.shape[-1])
-        actions = np.stack([self.policy.get_action(s) for s in flat]).astype(np.float32)
+        if state.ndim == 1:
+            actions = self.policy.get_action(state)
+        else:
+            flat = state.reshape(-1, state.shape[-1])
+            actions = np.stack([self.policy.get_action(s) for s in flat])
+            actions = actions.reshape(*state.shape[:-1], -1)
         # Meta-World's policies may command beyond the action bounds; the
         # teacher compares against what the agent could actually do.
-        actions = np.clip(actions, -1.0, 1.0)
-        return torch.from_numpy(actions.reshape(*state.shape[:-1], -1))
+        return torch.from_numpy(np.clip(actions, -1.0, 1.0).astype(np.float32))
 
 
 def canonical_task(task: str) -> str:
