@@ -23,12 +23,15 @@ teacher:
   epsilon: 0.1               # no correction on a dimension within epsilon of the oracle
 
 seed: 0
+num_seeds: 1                 # > 1: that many runs (seeds seed .. seed+num_seeds-1) in one process
+batched_env: serial          # num_seeds > 1: serial | parallel (TorchRL SerialEnv / ParallelEnv)
 total_steps: 75000           # 75000 steps of 0.0125 s: about 15 min of simulated time
 eval_interval: 2500          # steps between evaluations
 eval_episodes: 5             # the thesis evaluates each policy five times
 num_threads: 1               # torch threads; small batches run fastest on one
 progress: true               # tqdm progress bar
 checkpoint: true             # save the run state at every evaluation
+resume: null                 # a run folder to continue from its last checkpoint
 
 hydra:
   run:

@@ -3,6 +3,7 @@
     python recipes/train.py                                  # BD-COACH on plate-slide
     python recipes/train.py method=d_coach env=drawer_open error_magnitude=0.01
     python recipes/train.py -m seed=0,1,2                    # a Hydra multirun
+    python recipes/train.py resume=runs/plate-slide/bd_coach/<run>   # continue a run
 
 Every ``eval_interval`` steps the policy runs ``eval_episodes`` episodes
 without the teacher; metrics go to ``<run folder>/logs/scalars/*.csv`` (and to
@@ -20,35 +21,69 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
-from torchrl_coach.checkpoint import save_checkpoint
 from torchrl_coach.experiment import (
     build_run,
     evaluate,
     make_collector,
+    restore_run_state,
     save_models,
+    save_run_state,
     validate_config,
 )
 from torchrl_coach.teachers import SimulatedTeacher
 from torchrl_coach.tracking import finish, log_metrics, make_loggers
 
 
+RESUMABLE_OVERRIDES = ("total_steps", "progress", "eval_interval", "checkpoint")
+
+
+def resumed_config(cfg: DictConfig) -> DictConfig:
+    """The configuration a run was started with, plus the few overrides that may change."""
+    path = Path(cfg.resume) / "config.yaml"
+    if not path.is_file():
+        raise ValueError(f"resume={cfg.resume}: no config.yaml there; is it a run folder?")
+    # Merged over today's defaults: keys added since the run started keep their defaults.
+    saved = OmegaConf.merge(cfg, OmegaConf.load(path))
+    for override in HydraConfig.get().overrides.task:
+        key, _, _ = override.partition("=")
+        if key in RESUMABLE_OVERRIDES:
+            saved[key] = cfg[key]
+    saved.resume = cfg.resume
+    return saved
+
+
 @hydra.main(config_path="../configs", config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
+    if cfg.resume:
+        cfg = resumed_config(cfg)
     validate_config(cfg)  # bad input fails here, before anything is built
     torch.set_num_threads(int(cfg.num_threads))
-    run_dir = Path(HydraConfig.get().runtime.output_dir)
-    run = build_run(cfg)
-    loggers = make_loggers(cfg, run_dir, name=run_dir.name)
-    OmegaConf.save(cfg, run_dir / "config.yaml")
+    run_dir = Path(cfg.resume) if cfg.resume else Path(HydraConfig.get().runtime.output_dir)
+    if cfg.num_seeds > 1:  # many seeds in one process, updated together
+        from torchrl_coach.vectorized import train_vectorized
 
-    collector = make_collector(run, int(cfg.total_steps))  # one step per batch
-    episode, episode_steps, episode_corrections = 0, 0, 0
+        return train_vectorized(cfg, run_dir)
+    run = build_run(cfg)
+    counters = {"step": 0, "episode": 0}
+    if cfg.resume:  # the networks, optimizers, buffer, teacher and counters of the last eval
+        counters = restore_run_state(run, run_dir)
+    else:
+        OmegaConf.save(cfg, run_dir / "config.yaml")
+    loggers = make_loggers(cfg, run_dir, name=run_dir.name)
+
+    first_step, episode = counters["step"] + 1, counters["episode"]
+    if first_step > int(cfg.total_steps):
+        raise ValueError(f"the run already holds {counters['step']} >= total_steps steps.")
+    collector = make_collector(run, int(cfg.total_steps) - counters["step"])  # one step per batch
+    episode_steps, episode_corrections = 0, 0
     interval_steps, interval_corrections = 0, 0
     last_eval: dict = {"success_rate": float("nan")}
     start = time.perf_counter()
-    pbar = tqdm(total=int(cfg.total_steps), disable=not cfg.progress, unit="step")
+    pbar = tqdm(
+        total=int(cfg.total_steps), initial=counters["step"], disable=not cfg.progress, unit="step"
+    )
     try:
-        for step, data in enumerate(collector, start=1):
+        for step, data in enumerate(collector, start=first_step):
             info = run.updater.step(data)
             corrected = int(info["corrected"])
             episode_steps += 1
@@ -88,21 +123,12 @@ def main(cfg: DictConfig) -> dict:
                 log_metrics(loggers, metrics, step)
                 interval_steps, interval_corrections = 0, 0
                 if cfg.checkpoint:
-                    save_checkpoint(
-                        run_dir / "checkpoint.pt",
-                        {
-                            "updater": run.updater.state_dict(),
-                            "teacher": run.teacher.state_dict(),
-                            "step": step,
-                            "episode": episode,
-                            "buffer": run.buffer[:] if len(run.buffer) else None,
-                        },
-                        run.meta,
-                    )
+                    save_run_state(run, run_dir, {"step": step, "episode": episode})
             pbar.update(1)
             if step % 50 == 0 or step == int(cfg.total_steps):
+                success = last_eval["success_rate"]
                 pbar.set_postfix(
-                    success=f"{last_eval['success_rate']:.0%}",
+                    success="-" if success != success else f"{success:.0%}",  # nan: no eval yet
                     feedback=f"{run.teacher.feedback_rate:.0%}",
                     buffer=f"{len(run.buffer)}/{cfg.buffer_size}",
                     refresh=False,

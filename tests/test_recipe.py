@@ -64,6 +64,14 @@ def test_short_run_logs_and_saves(tmp_path, method):
     result = evaluate(policy, make_env("plate-slide", seed=5), episodes=1)
     assert 0.0 <= result["success_rate"] <= 1.0
     assert (tmp_path / "checkpoint.pt").is_file()
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "recipes" / "evaluate.py"), str(tmp_path), "--episodes", "1"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert '"success_rate"' in proc.stdout
 
 
 def test_wandb_offline_run(tmp_path):
@@ -103,3 +111,47 @@ def test_loading_a_malformed_checkpoint_is_refused(tmp_path):
     torch.save({"something": 1}, tmp_path / "models.pt")
     with pytest.raises(ValueError, match="not a torchrl_coach checkpoint"):
         load_policy(tmp_path)
+
+
+def test_resume_continues_from_the_last_checkpoint(tmp_path):
+    run_dir = tmp_path / "run"
+    train(run_dir, "method=d_coach", "total_steps=600", "eval_interval=300")
+    from torchrl_coach.checkpoint import load_checkpoint
+
+    payload, meta = load_checkpoint(run_dir / "checkpoint.pt")
+    assert payload["counters"]["step"] == 600 and meta["method"] == "d_coach"
+    corrections = payload["updater"]["counts"]["corrections"]
+    train(tmp_path / "hydra", f"resume={run_dir}", "total_steps=900")
+    evals = read_scalars(run_dir, prefix="eval/")
+    assert list(evals) == [300, 600, 900]
+    assert evals[900]["cumulative_corrections"] > corrections
+    payload, _ = load_checkpoint(run_dir / "checkpoint.pt")
+    assert payload["counters"]["step"] == 900
+
+
+def test_resume_refuses_a_foreign_checkpoint(tmp_path):
+    run_dir = tmp_path / "run"
+    train(run_dir, "method=d_coach", "total_steps=300", "eval_interval=300")
+    # pretend the run was made on another task: its checkpoint must be refused
+    config = (run_dir / "config.yaml").read_text().replace("name: plate-slide", "name: drawer-open")
+    (run_dir / "config.yaml").write_text(config)
+    proc = train(tmp_path / "hydra", f"resume={run_dir}", "total_steps=600", check=False)
+    assert proc.returncode != 0
+    assert "task='plate-slide'" in proc.stderr and "refusing" in proc.stderr
+
+
+@pytest.mark.parametrize("env", ["kuka_push_box", "kuka_park_box"])
+def test_short_bd_coach_run_on_kuka(tmp_path, env):
+    train(
+        tmp_path,
+        f"env={env}",
+        "error_magnitude=0.5",
+        "total_steps=600",
+        "eval_interval=600",
+        "eval_episodes=1",
+    )
+    row = read_scalars(tmp_path, prefix="eval/")[600]
+    assert row["cumulative_corrections"] > 0 and math.isfinite(row["loss_human_model"])
+    _, _, meta = load_policy(tmp_path)
+    assert meta["task"] == env.replace("_", "-") and meta["action_dim"] == 2
+    assert meta["observation_dim"] == 7

@@ -63,6 +63,7 @@ def validate_config(cfg: DictConfig) -> None:
         "total_steps": (cfg.total_steps, 1),
         "eval_interval": (cfg.eval_interval, 1),
         "eval_episodes": (cfg.eval_episodes, 1),
+        "num_seeds": (cfg.get("num_seeds", 1), 1),
     }
     for name, (value, low) in checks.items():
         if not isinstance(value, int) or value < low:
@@ -224,6 +225,33 @@ def evaluate(policy: TensorDictModule, env: EnvBase, episodes: int) -> dict[str,
         "return": sum(returns) / episodes,
         "episode_length": sum(lengths) / episodes,
     }
+
+
+CHECKPOINT_NAME = "checkpoint.pt"
+
+
+def save_run_state(run: Run, run_dir: str | Path, counters: dict[str, Any]) -> Path:
+    """The whole state of a run (networks, optimizers, buffer, teacher, counters), atomically."""
+    payload = {
+        "updater": run.updater.state_dict(),
+        "teacher": run.teacher.state_dict(),
+        "buffer": run.buffer.state_dict(),
+        "counters": dict(counters),
+    }
+    return save_checkpoint(Path(run_dir) / CHECKPOINT_NAME, payload, run.meta)
+
+
+def restore_run_state(run: Run, run_dir: str | Path) -> dict[str, Any]:
+    """Loads :func:`save_run_state`'s checkpoint into ``run``; returns the counters.
+
+    Refuses (``CheckpointError``) a checkpoint of another task, method,
+    observation or network size.
+    """
+    payload, _ = load_checkpoint(Path(run_dir) / CHECKPOINT_NAME, expected_meta=run.meta)
+    run.updater.load_state_dict(payload["updater"])
+    run.teacher.load_state_dict(payload["teacher"])
+    run.buffer.load_state_dict(payload["buffer"])
+    return dict(payload["counters"])
 
 
 def save_models(run: Run, run_dir: str | Path) -> Path:

@@ -1,0 +1,230 @@
+"""Scripted teachers of the KUKA tasks, so that BD-COACH can be trained without a person.
+
+Both read the environment's ``"state"`` (see :data:`~torchrl_coach.envs.kuka.env.STATE_FIELDS`)
+and are stateless: everything they decide follows from the current state.
+
+:class:`PushBoxOracle` is a reactive pusher-slider controller. In the frame of
+the line from the box to its goal (``u`` along it, ``n`` across it) it keeps
+the pusher behind the box on that line and pushes; to correct the box's yaw it
+shifts the contact point sideways (pushing off-centre turns the box), and when
+the pusher has slid too far off its contact point it backs off, realigns and
+pushes again: the back-and-forth motion the learnt policy shows in the thesis
+(section 4.2.1). :class:`ParkBoxOracle` runs the same pusher in the two phases of
+section 4.2.2: away from the robot until the box faces the slot, then, from
+the box's other side (reached through the lane by the pink box's corner),
+into the slot.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+
+from torchrl_coach.envs.kuka.env import (
+    ACTION_SCALE,
+    CONTROL_DT,
+    STATE_INDEX,
+    TASK_CONFIGS,
+    wrap_quarter_turn,
+)
+from torchrl_coach.envs.kuka.model import BOX_HALF, PARK_SLOT_Y, PUSHER_RADIUS
+from torchrl_coach.teachers import Oracle
+
+_S = STATE_INDEX
+#: Pusher centre to box centre when touching the middle of a face [m].
+CONTACT_DISTANCE = BOX_HALF + PUSHER_RADIUS
+
+
+@dataclass
+class PusherGains:
+    """Tuning of the reactive pusher (lengths in metres, speeds in m/s)."""
+
+    push_speed: float = 0.12
+    #: The push slows down to ``slow_gain * distance`` per second near the goal.
+    slow_gain: float = 2.0
+    move_speed: float = 0.2
+    #: Where the pusher waits behind the box before it goes in, beyond contact.
+    stage_gap: float = 0.025
+    #: Contact offset per radian of yaw error, and its largest value.
+    yaw_gain: float = 0.06
+    max_offset: float = 0.02
+    #: Largest sideways slip of the pusher from its contact point before it backs off.
+    align_tolerance: float = 0.015
+    #: Largest sideways error with which the pusher moves in from the staging point.
+    approach_tolerance: float = 0.005
+    #: While pushing, the fraction of the sideways error corrected per step, and its limit [m].
+    lateral_gain: float = 0.3
+    max_slide: float = 0.002
+    #: The push stops this close to the goal.
+    stop_radius: float = 0.004
+
+
+def pusher_target(
+    ee: np.ndarray,
+    box: np.ndarray,
+    yaw: float,
+    goal: np.ndarray,
+    gains: PusherGains,
+    *,
+    remaining: float | None = None,
+) -> np.ndarray:
+    """Where the pusher should go next (x, y) to push ``box`` towards ``goal``.
+
+    Args:
+        ee: pusher position (x, y).
+        box: box centre (x, y).
+        yaw: box yaw modulo 90 deg.
+        goal: where the box centre should go (the push aims at it).
+        gains: the tuning.
+        remaining: how far the box still has to go, when that is not its distance to
+            ``goal`` (to aim at a far point but stop early).
+
+    Returns:
+        The next pusher position, at most one control step away at the task's speeds.
+    """
+    to_goal = goal - box
+    norm = float(np.hypot(*to_goal))
+    dist = norm if remaining is None else remaining
+    if dist < gains.stop_radius:
+        return ee.copy()
+    u = to_goal / norm
+    n = np.array([-u[1], u[0]])
+    rel = ee - box
+    s, lat = float(rel @ u), float(rel @ n)
+    # The face the pusher works on is the one facing -u; its misalignment with the push.
+    yaw_err = float(wrap_quarter_turn(yaw - math.atan2(u[1], u[0])))
+    # Pushing at +o along n turns the box by -o: offset the contact to turn the yaw error away.
+    offset = float(np.clip(gains.yaw_gain * yaw_err, -gains.max_offset, gains.max_offset))
+    stage = CONTACT_DISTANCE + gains.stage_gap
+    move = gains.move_speed * CONTROL_DT
+    # How far the box's corners reach towards the pusher's lane (it may be turned).
+    reach = BOX_HALF * (abs(math.cos(yaw_err)) + abs(math.sin(yaw_err))) + PUSHER_RADIUS
+
+    # Going in needs a tight alignment; once touching the box, a looser one keeps the push on
+    # (the contact point wanders as the box turns).
+    touching = s >= -CONTACT_DISTANCE - 0.006
+    tolerance = gains.align_tolerance if touching else gains.approach_tolerance
+    if -stage - 0.03 <= s <= -0.5 * BOX_HALF and abs(lat - offset) <= tolerance:
+        # Behind the box and on the contact line: push, steering back onto the line.
+        # The sideways correction is rate-limited: sliding fast across the face would drag the
+        # box sideways by friction.
+        speed = min(gains.push_speed, gains.slow_gain * dist)
+        slide = float(
+            np.clip(gains.lateral_gain * (offset - lat), -gains.max_slide, gains.max_slide)
+        )
+        return ee + u * speed * CONTROL_DT + n * slide
+    if s <= -stage + 0.01:
+        # Clear behind the box but off the line: go to the staging point.
+        return _step_towards(ee, box - u * stage + n * offset, move)
+    if s < 0.0 or abs(lat) >= reach + 0.01:
+        # Behind the box but off its contact point (the box turned or slid away), or beside
+        # it with room to pass: back off along -u, away from it, and realign from there.
+        return ee - u * move
+    # Next to the box (beside or in front): first step out sideways, away from it.
+    side = 1.0 if lat >= 0.0 else -1.0
+    return ee + n * side * move
+
+
+def _step_towards(ee: np.ndarray, target: np.ndarray, max_step: float) -> np.ndarray:
+    d = target - ee
+    norm = float(np.hypot(*d))
+    return target if norm <= max_step else ee + d * (max_step / norm)
+
+
+class _KukaOracle(Oracle):
+    """Shared plumbing: read the state, compute a pusher target, turn it into an action."""
+
+    def __init__(self, action_scale: float = ACTION_SCALE, state_key: str = "state") -> None:
+        if not action_scale > 0.0:
+            raise ValueError(f"action_scale must be > 0, got {action_scale}.")
+        self.action_scale = float(action_scale)
+        self.state_key = state_key
+        self.gains = PusherGains()
+
+    def target(self, state: np.ndarray) -> np.ndarray:
+        """Next pusher position (x, y) for one state."""
+        raise NotImplementedError
+
+    def action_from_state(self, state: np.ndarray) -> np.ndarray:
+        """The action (2,) in [-1, 1] for one 13-value state."""
+        ee = state[[_S["ee_x"], _S["ee_y"]]]
+        return np.clip((self.target(state) - ee) / self.action_scale, -1.0, 1.0)
+
+    def action(self, tensordict: TensorDictBase) -> torch.Tensor:
+        state = tensordict.get(self.state_key).detach().cpu().numpy()
+        flat = state.reshape(-1, state.shape[-1])
+        actions = np.stack([self.action_from_state(s) for s in flat]).astype(np.float32)
+        return torch.from_numpy(actions.reshape(*state.shape[:-1], 2))
+
+
+class PushBoxOracle(_KukaOracle):
+    """kuka-push-box: push the box to the cross, reacting to its drift and rotation."""
+
+    def target(self, state: np.ndarray) -> np.ndarray:
+        ee = state[[_S["ee_x"], _S["ee_y"]]]
+        box = state[[_S["box_x"], _S["box_y"]]]
+        goal = state[[_S["goal_x"], _S["goal_y"]]]
+        return pusher_target(ee, box, float(state[_S["box_yaw"]]), goal, self.gains)
+
+
+#: kuka-park-box phase 1 ends when the box is this close to the slot's row (y); it is then
+#: pushed along +x into the slot (phase 2 corrects the remaining yaw on the way).
+PARK_ROW_TOLERANCE = 0.012
+#: Phase 1 aims this far beyond the row.
+PARK_AIM_BEYOND = 0.3
+#: Once the box has left phase 1's column by ``PARK_PHASE2_X`` along +x, phase 2 goes on as
+#: long as the box stays within ``PARK_PHASE2_DY`` of the row (the slot's side clearance);
+#: beyond it, the box would hit a wall: back to phase 1 to straighten it out.
+PARK_PHASE2_X = 0.03
+PARK_PHASE2_DY = 0.02
+
+
+class ParkBoxOracle(_KukaOracle):
+    """kuka-park-box: push away from the robot until the box faces the slot, then into it.
+
+    The phase follows from the state: the box is in phase 2 once it lies on the slot's row
+    (within ``PARK_ROW_TOLERANCE``), or has already moved along +x and is still close enough
+    to the row to fit; otherwise the pusher (re)aligns it in phase 1.
+    """
+
+    def __init__(self, action_scale: float = ACTION_SCALE, state_key: str = "state") -> None:
+        super().__init__(action_scale, state_key)
+        cfg = TASK_CONFIGS["kuka-park-box"]
+        self.row_start = np.array([cfg.box_center[0], PARK_SLOT_Y])
+
+    def phase(self, state: np.ndarray) -> int:
+        """1 (push towards the slot's row) or 2 (push into the slot)."""
+        box_x, box_y = state[_S["box_x"]], state[_S["box_y"]]
+        dy = box_y - PARK_SLOT_Y
+        if abs(dy) <= PARK_ROW_TOLERANCE:
+            return 2
+        if dy > 0.0:
+            # Above the row the pusher cannot get behind the box (out of the arm's reach):
+            # phase 1 could not help, so try the slot from here.
+            return 2
+        return 2 if box_x >= self.row_start[0] + PARK_PHASE2_X and -dy <= PARK_PHASE2_DY else 1
+
+    def target(self, state: np.ndarray) -> np.ndarray:
+        ee = state[[_S["ee_x"], _S["ee_y"]]]
+        box = state[[_S["box_x"], _S["box_y"]]]
+        yaw = float(state[_S["box_yaw"]])
+        if self.phase(state) == 1:
+            # Along y onto the slot's row, aiming at a point well past it so that the push
+            # stays nearly straight while it pulls x back to the phase-1 column.
+            dy = PARK_SLOT_Y - box[1]
+            aim = self.row_start + np.array([0.0, math.copysign(PARK_AIM_BEYOND, dy)])
+            return pusher_target(ee, box, yaw, aim, self.gains, remaining=abs(dy))
+        goal = state[[_S["goal_x"], _S["goal_y"]]]
+        return pusher_target(ee, box, yaw, goal, self.gains)
+
+
+ORACLES: dict[str, type[_KukaOracle]] = {
+    "kuka-push-box": PushBoxOracle,
+    "kuka-park-box": ParkBoxOracle,
+}
+
+__all__ = ["ORACLES", "ParkBoxOracle", "PushBoxOracle", "PusherGains", "pusher_target"]
