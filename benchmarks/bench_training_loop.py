@@ -26,7 +26,7 @@ from torchrl._utils import timeit
 from torchrl_coach.envs.metaworld import METAWORLD_TASKS
 from torchrl_coach.experiment import build_run, make_collector
 
-CONFIGS = str((__import__("pathlib").Path(__file__).resolve().parents[1] / "configs"))
+CONFIGS = str(__import__("pathlib").Path(__file__).resolve().parents[1] / "configs")
 
 
 def bare_loop(task: str, steps: int, seed: int) -> float:

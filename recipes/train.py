@@ -33,7 +33,6 @@ from torchrl_coach.experiment import (
 from torchrl_coach.teachers import SimulatedTeacher
 from torchrl_coach.tracking import finish, log_metrics, make_loggers
 
-
 RESUMABLE_OVERRIDES = ("total_steps", "progress", "eval_interval", "checkpoint")
 
 
