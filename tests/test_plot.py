@@ -1,0 +1,53 @@
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+from omegaconf import OmegaConf
+from torchrl.record.loggers.csv import CSVLogger
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def fake_run(folder: Path, method: str, success: list[float]) -> None:
+    """A run folder as recipes/train.py writes it, with made-up numbers."""
+    folder.mkdir(parents=True)
+    cfg = OmegaConf.load(ROOT / "configs" / "train.yaml")
+    cfg.env = {"name": "plate-slide", "max_episode_steps": 500}
+    cfg.method = {"name": method}
+    OmegaConf.save(cfg, folder / "config.yaml")
+    logger = CSVLogger(exp_name="logs", log_dir=str(folder))
+    for i, value in enumerate(success):
+        logger.log_scalar("eval/success_rate", value, step=1000 * (i + 1))
+        logger.log_scalar("episode/feedback_rate", 50.0 - 10 * i, step=100 * (i + 1))
+        logger.log_scalar("episode/index", i + 1, step=100 * (i + 1))
+
+
+def test_plot_aggregates_seeds(tmp_path):
+    fake_run(tmp_path / "runs" / "a", "bd_coach", [0.2, 0.6, 1.0])
+    fake_run(tmp_path / "runs" / "b", "bd_coach", [0.4, 0.8, 1.0])
+    fake_run(tmp_path / "runs" / "c", "d_coach", [0.0, 0.2, 0.4])
+    out = tmp_path / "fig" / "x"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "recipes" / "plot.py"),
+            str(tmp_path / "runs"),
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr
+    for name in ("x_success.png", "x_success.pdf", "x_feedback.png", "x_feedback.pdf"):
+        assert (tmp_path / "fig" / name).stat().st_size > 1000
+    rows = list(csv.DictReader((tmp_path / "fig" / "x_success.csv").open()))
+    bd = [r for r in rows if r["method"] == "bd_coach"]
+    assert [(int(r["step"]), float(r["mean"]), int(r["seeds"])) for r in bd] == [
+        (1000, 0.3, 2),
+        (2000, 0.7, 2),
+        (3000, 1.0, 2),
+    ]
+    assert float(bd[0]["std"]) == 0.1
