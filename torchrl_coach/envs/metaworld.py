@@ -20,9 +20,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Binary, Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from torchrl_coach.envs.specs import set_task_specs
 from torchrl_coach.teachers import Oracle
 
 #: Thesis name -> (Meta-World task, scripted policy class name)
@@ -104,20 +104,7 @@ class MetaWorldEnv(EnvBase):
         self.observation_kind = observation
         self.max_episode_steps = max_episode_steps
         obs_dim = 6 if observation == "relative" else 9
-        self.observation_spec = Composite(
-            observation=Unbounded((obs_dim,), dtype=torch.float32, device=device),
-            state=Unbounded((39,), dtype=torch.float64, device=device),
-            success=Binary(1, dtype=torch.bool, device=device),
-            device=device,
-        )
-        self.action_spec = Bounded(-1.0, 1.0, (4,), dtype=torch.float32, device=device)
-        self.reward_spec = Unbounded((1,), dtype=torch.float32, device=device)
-        self.full_done_spec = Composite(
-            done=Binary(1, dtype=torch.bool, device=device),
-            terminated=Binary(1, dtype=torch.bool, device=device),
-            truncated=Binary(1, dtype=torch.bool, device=device),
-            device=device,
-        )
+        set_task_specs(self, observation_dim=obs_dim, state_dim=39, action_dim=4)
         if seed is not None:
             self.set_seed(seed)
 

@@ -31,7 +31,6 @@ import mujoco
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Binary, Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from torchrl_coach.envs.kuka.controller import DifferentialIKController
@@ -42,6 +41,7 @@ from torchrl_coach.envs.kuka.model import (
     TASKS,
     build_mjcf,
 )
+from torchrl_coach.envs.specs import set_task_specs
 
 #: Control period [s] (20 Hz) and physics steps per control step (MuJoCo timestep 5 ms).
 CONTROL_DT = 0.05
@@ -286,20 +286,7 @@ class KukaBoxEnv(EnvBase):
         self._disturb_at = -1
         self._disturb_kick = np.zeros(3)
 
-        self.observation_spec = Composite(
-            observation=Unbounded((7,), dtype=torch.float32, device=device),
-            state=Unbounded((len(STATE_FIELDS),), dtype=torch.float64, device=device),
-            success=Binary(1, dtype=torch.bool, device=device),
-            device=device,
-        )
-        self.action_spec = Bounded(-1.0, 1.0, (2,), dtype=torch.float32, device=device)
-        self.reward_spec = Unbounded((1,), dtype=torch.float32, device=device)
-        self.full_done_spec = Composite(
-            done=Binary(1, dtype=torch.bool, device=device),
-            terminated=Binary(1, dtype=torch.bool, device=device),
-            truncated=Binary(1, dtype=torch.bool, device=device),
-            device=device,
-        )
+        set_task_specs(self, observation_dim=7, state_dim=len(STATE_FIELDS), action_dim=2)
         if seed is not None:
             self.set_seed(seed)
 
