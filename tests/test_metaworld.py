@@ -31,15 +31,17 @@ def test_oracle_solves_task_and_episode_ends_on_success(task):
     env = make_env(task, seed=1)
     oracle = make_oracle(task)
     td = env.reset()
-    for t in range(500):
+    steps = 0
+    while True:
         td["action"] = oracle.action(td)
         td = env.step(td)
+        steps += 1
         if td["next", "done"]:
             break
         td = td["next"]
     assert td["next", "success"].item() and td["next", "terminated"].item()
     assert not td["next", "truncated"].item()
-    assert t < 499
+    assert steps < 500
 
 
 def test_time_limit_and_new_goal_per_episode():

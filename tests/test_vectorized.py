@@ -1,0 +1,323 @@
+"""N independent runs in one process (torchrl_coach.vectorized) against the single run."""
+
+import copy
+import csv
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from tensordict import TensorDict
+
+from torchrl_coach import CoachUpdater, make_correction_buffer, make_human_model, make_policy
+from torchrl_coach.experiment import build_run, load_policy, make_collector, validate_config
+from torchrl_coach.human_model_loss import human_model_loss
+from torchrl_coach.masked_adam import MaskedAdam
+from torchrl_coach.tracking import read_scalars
+from torchrl_coach.vectorized import (
+    StackedCorrectionBuffer,
+    StackedMLP,
+    VectorizedCoachUpdater,
+    build_vectorized_run,
+    per_run_loss,
+    sampling_generator,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def config(*overrides):
+    with initialize_config_dir(str(ROOT / "configs"), version_base="1.3"):
+        return compose("train", overrides=list(overrides))
+
+
+# --- pieces ---------------------------------------------------------------------------
+def test_masked_adam_is_torch_adam_per_run_and_leaves_the_others_alone():
+    torch.manual_seed(0)
+    runs, shapes = 4, [(3, 5), (5,)]
+    params = [torch.randn(runs, *s) for s in shapes]
+    singles = [[p[r].clone().requires_grad_() for p in params] for r in range(runs)]
+    opts = [torch.optim.Adam(ps, lr=1e-2, fused=True) for ps in singles]
+    masked = MaskedAdam(params, lr=1e-2)
+    for step in range(6):
+        chosen = [r for r in range(runs) if (r + step) % 3 != 0]
+        grads = [torch.randn(len(chosen), *s) for s in shapes]
+        before = [p.clone() for p in params], copy.deepcopy(masked.state_dict())
+        masked.step(torch.tensor(chosen), grads)
+        for pos, r in enumerate(chosen):
+            for p, g in zip(singles[r], grads):
+                p.grad = g[pos].clone()
+            opts[r].step()
+        for r in range(runs):
+            for j, p in enumerate(params):
+                # the same fused kernel on the same numbers: bit-identical to torch.optim.Adam
+                assert torch.equal(p[r], singles[r][j].detach())
+                if r not in chosen:  # untouched, moments and step count included
+                    assert torch.equal(p[r], before[0][j][r])
+                    assert torch.equal(masked.exp_avg[j][r], before[1]["exp_avg"][j][r])
+                    assert torch.equal(masked.exp_avg_sq[j][r], before[1]["exp_avg_sq"][j][r])
+    for r in range(runs):
+        assert float(masked.steps[r]) == float(opts[r].state[singles[r][0]]["step"])
+
+
+def test_stacked_buffer_samples_what_the_single_run_buffer_samples():
+    seeds, capacity, batch = [3, 4], 7, 5
+    singles = [make_correction_buffer(capacity, batch_size=batch) for _ in seeds]
+    stacked = StackedCorrectionBuffer(
+        2, capacity, batch_size=batch, generators=[sampling_generator(s) for s in seeds]
+    )
+    rng_states = [sampling_generator(s).get_state() for s in seeds]  # the single runs' global RNG
+    for i in range(12):  # past the capacity: first in, first out
+        data = TensorDict(
+            observation=torch.full((2, 6), float(i)) + torch.tensor([[0.0], [100.0]]),
+            action=torch.zeros(2, 4),
+            feedback=torch.ones(2, 4),
+            batch_size=[2],
+        )
+        runs = torch.tensor([0, 1]) if i % 3 else torch.tensor([1])
+        stacked.add(runs, data[runs])
+        for r in runs.tolist():
+            singles[r].add(data[r])
+        ready = [r for r in range(2) if len(singles[r])]
+        got = stacked.sample(torch.tensor(ready))
+        for pos, r in enumerate(ready):
+            torch.set_rng_state(rng_states[r])
+            want = singles[r].sample()
+            rng_states[r] = torch.get_rng_state()
+            assert torch.equal(got["observation"][pos], want["observation"])
+    assert stacked.lengths().tolist() == [len(b) for b in singles] == [capacity, capacity]
+
+
+def test_per_run_loss_is_the_single_run_loss():
+    predicted, target = torch.randn(5, 20, 4), torch.randn(5, 20, 4)
+    want = torch.stack([human_model_loss(p, t) for p, t in zip(predicted, target)])
+    assert torch.equal(per_run_loss(predicted, target), want)
+    assert torch.equal(
+        per_run_loss(predicted[:, :1], target[:, :1])[2],
+        human_model_loss(predicted[2, :1], target[2, :1]),
+    )
+
+
+def test_stacked_mlp_matches_the_modules():
+    torch.manual_seed(0)
+    models = [make_human_model(6, 4) for _ in range(3)]
+    net = StackedMLP(models)
+    obs, act = torch.randn(3, 20, 6), torch.rand(3, 20, 4)
+    out = net(net.params, obs, act)
+    for r, m in enumerate(models):
+        want = m(TensorDict(observation=obs[r], action=act[r], batch_size=[20]))
+        torch.testing.assert_close(out[r], want["predicted_feedback"])
+        for k, v in net.state_dict(r).items():
+            assert torch.equal(v, m.state_dict()[k])
+
+
+# --- the updater on a scripted stream of steps ------------------------------------------
+SEEDS = [3, 4, 5]
+
+
+def updaters(method, b=3, batch_size=5):
+    plain = []
+    for s in SEEDS:
+        torch.manual_seed(s)
+        policy, human_model = make_policy(6, 4), make_human_model(6, 4)
+        plain.append(
+            CoachUpdater(
+                method,
+                policy=policy,
+                human_model=human_model,
+                buffer=make_correction_buffer(50, batch_size=batch_size),
+                error_magnitude=0.1,
+                buffer_sampling_rate=b,
+            )
+        )
+    policies, human_models = [], []
+
+    def build():
+        policies.append(make_policy(6, 4))
+        human_models.append(make_human_model(6, 4))
+
+    generators = [sampling_generator(s, build) for s in SEEDS]
+    vec = VectorizedCoachUpdater(
+        method,
+        policies=policies,
+        human_models=human_models,
+        buffer=StackedCorrectionBuffer(
+            len(SEEDS), 50, batch_size=batch_size, generators=generators
+        ),
+        error_magnitude=0.1,
+        buffer_sampling_rate=b,
+    )
+    rng = [sampling_generator(s, build).get_state() for s in SEEDS]
+    return plain, vec, rng
+
+
+def scripted_steps(n, p_feedback=0.5):
+    g = torch.Generator().manual_seed(123)
+    for _ in range(n):
+        td = TensorDict(
+            observation=torch.randn(3, 6, generator=g),
+            action=torch.rand(3, 4, generator=g) * 2 - 1,
+            batch_size=[3],
+        )
+        h = torch.randint(-1, 2, (3, 4), generator=g).float()
+        td["next", "feedback"] = h * (torch.rand(3, 1, generator=g) < p_feedback)
+        yield td
+
+
+def snapshot(vec):
+    nets = [vec.policy_net] + ([vec.human_model_net] if vec.human_model_net else [])
+    opts = [vec.policy_optimizer] + (
+        [vec.human_model_optimizer] if vec.human_model_optimizer else []
+    )
+    return [[p.clone() for p in n.params] for n in nets], [
+        copy.deepcopy(o.state_dict()) for o in opts
+    ]
+
+
+@pytest.mark.parametrize("method", ["bd_coach", "d_coach"])
+def test_each_run_is_the_single_run(method):
+    plain, vec, rng = updaters(method)
+    untouched_checks = 0
+    for td in scripted_steps(120):
+        before = snapshot(vec)
+        info = vec.step(td)
+        for r, updater in enumerate(plain):
+            torch.set_rng_state(rng[r])  # the single run samples from the global RNG
+            single = updater.step(td[r])
+            rng[r] = torch.get_rng_state()
+            assert single["single_update"] == bool(info["single_update"][r])
+            assert single["human_model_update"] == bool(info["human_model_update"][r])
+            assert single["policy_batch_update"] == int(info["policy_batch_update"][r])
+        idle = ~(info["single_update"] | (info["policy_batch_update"] > 0))
+        after = snapshot(vec)
+        for r in idle.nonzero().squeeze(-1).tolist():  # no update: the same bits, Adam included
+            untouched_checks += 1
+            for p0, p1 in zip(sum(before[0], []), sum(after[0], [])):
+                assert torch.equal(p0[r], p1[r])
+            for o0, o1 in zip(before[1], after[1]):
+                assert torch.equal(o0["steps"][:, r], o1["steps"][:, r])
+                for key in ("exp_avg", "exp_avg_sq"):
+                    for m0, m1 in zip(o0[key], o1[key]):
+                        assert torch.equal(m0[r], m1[r])
+    assert untouched_checks > 5
+    losses = vec.pop_losses()
+    for r, updater in enumerate(plain):
+        assert {k: int(v[r]) for k, v in vec.counts.items()} == updater.counts
+        for k, v in updater.pop_losses().items():
+            assert math.isclose(float(losses[k][r]), v, rel_tol=1e-4), k
+        for k, v in updater.policy.state_dict().items():
+            torch.testing.assert_close(vec.policy_net.state_dict(r)[k], v, atol=1e-5, rtol=1e-4)
+        if method == "bd_coach":
+            for k, v in updater.human_model.state_dict().items():
+                torch.testing.assert_close(
+                    vec.human_model_net.state_dict(r)[k], v, atol=1e-5, rtol=1e-4
+                )
+
+
+# --- whole runs in Meta-World ----------------------------------------------------------
+def plain_trace(cfg, steps):
+    run = build_run(cfg)
+    collector = make_collector(run, steps)
+    actions, feedback = [], []
+    for data in collector:
+        run.updater.step(data)
+        actions.append(data["action"].reshape(-1).clone())
+        feedback.append(data["next", "feedback"].reshape(-1).clone())
+    collector.shutdown()
+    return torch.stack(actions), torch.stack(feedback), run
+
+
+def vectorized_trace(cfg, steps):
+    run = build_vectorized_run(cfg)
+    td = run.env.reset()
+    actions, feedback = [], []
+    for _ in range(steps):
+        td = run.updater.policy(td)
+        data, td = run.env.step_and_maybe_reset(td)
+        run.updater.step(data)
+        actions.append(data["action"].clone())
+        feedback.append(data["next", "feedback"].clone())
+    run.close()
+    return torch.stack(actions, 1), torch.stack(feedback, 1), run
+
+
+@pytest.mark.parametrize(
+    "num_seeds, method, steps", [(1, "bd_coach", 200), (4, "bd_coach", 300), (4, "d_coach", 300)]
+)
+def test_seeds_match_their_plain_runs(num_seeds, method, steps):
+    # max_episode_steps=100: several episodes, ending at different steps in different seeds
+    common = [f"method={method}", "env.max_episode_steps=100", "seed=7"]
+    actions, feedback, vec = vectorized_trace(config(*common, f"num_seeds={num_seeds}"), steps)
+    vec_losses = vec.updater.pop_losses()
+    for r, seed in enumerate(vec.seeds):
+        want_actions, want_feedback, plain = plain_trace(
+            config(*common[:-1], f"seed={seed}"), steps
+        )
+        assert torch.equal(feedback[r], want_feedback)  # the teacher saw the same steps
+        # The stacked matrix products round differently from the single run's
+        # (by an ulp); the differences grow through the updates and the
+        # simulator, so the tolerance is tight early and looser later.
+        torch.testing.assert_close(actions[r, :25], want_actions[:25], atol=1e-5, rtol=0)
+        torch.testing.assert_close(actions[r], want_actions, atol=5e-3, rtol=0)
+        assert {k: int(v[r]) for k, v in vec.updater.counts.items()} == plain.updater.counts
+        for k, v in plain.updater.pop_losses().items():
+            assert math.isclose(float(vec_losses[k][r]), v, rel_tol=1e-4), k
+        for k, v in plain.policy.state_dict().items():
+            torch.testing.assert_close(
+                vec.updater.policy_net.state_dict(r)[k], v, atol=1e-3, rtol=0
+            )
+        if method == "bd_coach":
+            for k, v in plain.human_model.state_dict().items():
+                torch.testing.assert_close(
+                    vec.updater.human_model_net.state_dict(r)[k], v, atol=1e-3, rtol=0
+                )
+    assert feedback.abs().sum() > 0 and vec.updater.counts["single"].min() > 0
+
+
+def test_num_seeds_is_validated():
+    with pytest.raises(ValueError, match="num_seeds=0"):
+        validate_config(config("num_seeds=0"))
+
+
+def test_recipe_with_several_seeds(tmp_path):
+    env = {**os.environ, "WANDB_MODE": "offline"}
+    cmd = [
+        sys.executable,
+        str(ROOT / "recipes" / "train.py"),
+        f"hydra.run.dir={tmp_path}",
+        "progress=false",
+        "num_seeds=2",
+        "seed=3",
+        "total_steps=300",
+        "eval_interval=150",
+        "eval_episodes=1",
+        "env.max_episode_steps=100",
+    ]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    with (tmp_path / "summary.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [(int(r["step"]), int(r["seed"])) for r in rows] == [
+        (150, 3),
+        (150, 4),
+        (300, 3),
+        (300, 4),
+    ]
+    with (tmp_path / "aggregate.csv").open() as f:
+        agg = list(csv.DictReader(f))
+    assert [int(r["step"]) for r in agg] == [150, 300]
+    for a in agg:
+        per_seed = [float(r["success_rate"]) for r in rows if r["step"] == a["step"]]
+        assert math.isclose(float(a["success_rate_mean"]), sum(per_seed) / 2)
+        assert math.isclose(float(a["success_rate_std"]), float(torch.tensor(per_seed).std()))
+    for seed in (3, 4):
+        evals = read_scalars(tmp_path / f"seed_{seed}", prefix="eval/")  # the single-run layout
+        assert list(evals) == [150, 300]
+        assert 0 < evals[300]["cumulative_corrections"] <= 300
+        policy, human_model, meta = load_policy(tmp_path / f"seed_{seed}")
+        assert meta["method"] == "bd_coach" and human_model is not None
+    assert (tmp_path / "checkpoint.pt").is_file()
