@@ -11,7 +11,8 @@ method and condition (error magnitude, buffer size, observation) and draws:
   solid and D-COACH dotted (Figures 5.1-5.3);
 * ``<out>_feedback.png/.pdf``: percent of time steps with feedback per
   episode, against the episode (Annex B);
-* ``<out>_success.csv``: the aggregated numbers the success figure is drawn from.
+* ``<out>_success.csv``, ``<out>_corrections.csv``: the aggregated numbers the
+  success figure is drawn from, and the cumulative corrections at each evaluation.
 """
 
 from __future__ import annotations
@@ -99,8 +100,9 @@ def draw(curves, ylabel: str, xlabel: str, scale: float, path: Path) -> None:
             n = max(p[3] for p in points)
             label = f"{LABEL.get(group.method, group.method)} ({group.condition}; {n} seeds)"
             (line,) = ax.plot(xs, mean, STYLE.get(group.method, "--"), label=label)
-            lo = [m - s for m, s in zip(mean, std)]
-            hi = [m + s for m, s in zip(mean, std)]
+            # rates: the band stays within [0, 100] %
+            lo = [max(0.0, m - s) for m, s in zip(mean, std)]
+            hi = [min(100.0, m + s) for m, s in zip(mean, std)]
             ax.fill_between(xs, lo, hi, color=line.get_color(), alpha=0.15, linewidth=0)
         ax.set_title(task)
         ax.set_xlabel(xlabel)
@@ -142,6 +144,8 @@ def main() -> None:
         args.out.with_name(args.out.name + "_success"),
     )
     write_csv(success, args.out.with_name(args.out.name + "_success.csv"))
+    corrections = aggregate(runs, "eval/", "cumulative_corrections")
+    write_csv(corrections, args.out.with_name(args.out.name + "_corrections.csv"))
     feedback = aggregate(runs, "episode/", "feedback_rate", x="index")
     draw(
         feedback,
