@@ -8,8 +8,10 @@ In one run, on the same task and seed, for the feedback-heavy first steps:
    transform, corrections buffer, single and batch updates);
 3. the same with D-COACH.
 
-Prints steps/s of each, the ratios (2)/(1) and (3)/(1) in time per step, and
-where the time of (2) goes (torchrl's ``timeit``).
+The three loops run in alternating chunks of steps, so that a machine shared
+with other work slows them alike. Prints steps/s of each, the ratios (2)/(1)
+and (3)/(1) in time per step, and how the time of (2) and (3) splits between
+the updates and the collector (torchrl's ``timeit``).
 
     python benchmarks/bench_training_loop.py --steps 10000
 """
@@ -18,6 +20,8 @@ from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Iterator
+from pathlib import Path
 
 import torch
 from hydra import compose, initialize_config_dir
@@ -26,10 +30,11 @@ from torchrl._utils import timeit
 from torchrl_coach.envs.metaworld import METAWORLD_TASKS
 from torchrl_coach.experiment import build_run, make_collector
 
-CONFIGS = str(__import__("pathlib").Path(__file__).resolve().parents[1] / "configs")
+CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")
 
 
-def bare_loop(task: str, steps: int, seed: int) -> float:
+def bare_loop(task: str, seed: int) -> Iterator[None]:
+    """Meta-World's own env stepped with its scripted policy: one step per ``next``."""
     import metaworld.policies as policies
     from metaworld.env_dict import ALL_V3_ENVIRONMENTS_GOAL_OBSERVABLE
 
@@ -39,15 +44,15 @@ def bare_loop(task: str, steps: int, seed: int) -> float:
     env.seeded_rand_vec = True
     oracle = getattr(policies, policy_name)()
     obs, _ = env.reset()
-    start = time.perf_counter()
-    for _ in range(steps):
+    while True:
         obs, _, _, truncated, info = env.step(oracle.get_action(obs))
         if truncated or info["success"]:
             obs, _ = env.reset()
-    return steps / (time.perf_counter() - start)
+        yield
 
 
-def training_loop(method: str, task_cfg: str, steps: int, seed: int, profile: bool) -> float:
+def training_loop(method: str, task_cfg: str, steps: int, seed: int) -> Iterator[None]:
+    """The recipe's loop (collector + teacher + updater): one step per ``next``."""
     with initialize_config_dir(config_dir=CONFIGS, version_base="1.3"):
         cfg = compose(
             "train",
@@ -55,20 +60,28 @@ def training_loop(method: str, task_cfg: str, steps: int, seed: int, profile: bo
         )
     run = build_run(cfg)
     collector = make_collector(run, steps)
-    timeit.erase()
-    start = time.perf_counter()
-    iterator = iter(collector)
-    for _ in range(steps):
-        with timeit("collector (env + teacher + policy)"):
-            data = next(iterator)
-        with timeit("updater.step"):
+    for data in collector:
+        with timeit(f"{method}: updater.step"):
             run.updater.step(data)
-    rate = steps / (time.perf_counter() - start)
+        yield
     collector.shutdown()
-    if profile:
-        timeit.print(prefix=f"  [{method}]")
-    print(f"  [{method}] updates: {run.updater.counts}, feedback rate {run.teacher.feedback_rate:.1%}")
-    return rate
+    print(f"  [{method}] {run.updater.counts}, feedback rate {run.teacher.feedback_rate:.1%}")
+
+
+def measure(loops: dict[str, Iterator[None]], steps: int, chunk: int) -> dict[str, float]:
+    """Seconds per step of each loop, run in alternating chunks so that all see the same load."""
+    spent = dict.fromkeys(loops, 0.0)
+    for _ in range(steps // chunk):
+        for name, loop in loops.items():
+            start = time.perf_counter()
+            for _ in range(chunk):
+                next(loop)
+            spent[name] += time.perf_counter() - start
+    for name, loop in loops.items():  # let the collectors finish and print their counts
+        if name != "bare":  # the bare loop never ends
+            for _ in loop:
+                pass
+    return {name: t / (steps // chunk * chunk) for name, t in spent.items()}
 
 
 def main() -> None:
@@ -77,18 +90,32 @@ def main() -> None:
     parser.add_argument("--task", default="plate-slide")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--chunk", type=int, default=500, help="steps per turn of each loop")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     task_cfg = args.task.replace("-", "_")
     print(f"{args.steps} steps of {args.task}, seed {args.seed}, torch threads {args.threads}")
-    bare = bare_loop(args.task, args.steps, args.seed)
-    bd = training_loop("bd_coach", task_cfg, args.steps, args.seed, profile=True)
-    d = training_loop("d_coach", task_cfg, args.steps, args.seed, profile=True)
-    print(f"(1) bare Meta-World loop with oracle : {bare:8.1f} steps/s")
-    print(f"(2) BD-COACH training loop           : {bd:8.1f} steps/s")
-    print(f"(3) D-COACH training loop            : {d:8.1f} steps/s")
-    print(f"time per step (2)/(1) = {bare / bd:.2f}x   (target <= 5x)")
-    print(f"time per step (3)/(1) = {bare / d:.2f}x")
+    loops = {
+        "bare": bare_loop(args.task, args.seed),
+        "bd_coach": training_loop("bd_coach", task_cfg, args.steps, args.seed),
+        "d_coach": training_loop("d_coach", task_cfg, args.steps, args.seed),
+    }
+    timeit.erase()
+    per_step = measure(loops, args.steps, args.chunk)
+    mean_call = timeit.todict(percall=True)
+    for name in ("bd_coach", "d_coach"):
+        update = mean_call[f"{name}: updater.step"]
+        print(
+            f"  [{name}] updater.step {1e3 * update:.3f} ms/step, "
+            f"collector (env, teacher, policy) {1e3 * (per_step[name] - update):.3f} ms/step"
+        )
+    print(f"(1) bare Meta-World loop with oracle : {1 / per_step['bare']:8.1f} steps/s")
+    print(f"(2) BD-COACH training loop           : {1 / per_step['bd_coach']:8.1f} steps/s")
+    print(f"(3) D-COACH training loop            : {1 / per_step['d_coach']:8.1f} steps/s")
+    print(
+        f"time per step (2)/(1) = {per_step['bd_coach'] / per_step['bare']:.2f}x   (target <= 5x)"
+    )
+    print(f"time per step (3)/(1) = {per_step['d_coach'] / per_step['bare']:.2f}x")
 
 
 if __name__ == "__main__":

@@ -33,6 +33,11 @@ progress: true               # tqdm progress bar
 checkpoint: true             # save the run state at every evaluation
 resume: null                 # a run folder to continue from its last checkpoint
 
+video:                       # evaluation videos (single runs): <run>/logs/videos/video_<step>.mp4
+  every_n_evals: 0           # record one extra greedy episode every N evaluations; 0: off
+  fps: 40                    # Meta-World steps are 0.0125 s: 40 fps plays at half speed
+  downsample: 2              # keep every n-th pixel row and column (480 x 480 -> 240 x 240)
+
 hydra:
   run:
     dir: runs/${env.name}/${method.name}/${now:%Y-%m-%d_%H-%M-%S}_seed${seed}

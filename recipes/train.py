@@ -32,6 +32,7 @@ from torchrl_coach.experiment import (
 )
 from torchrl_coach.teachers import SimulatedTeacher
 from torchrl_coach.tracking import finish, log_metrics, make_loggers
+from torchrl_coach.video import check_video_config, make_eval_video
 
 RESUMABLE_OVERRIDES = ("total_steps", "progress", "eval_interval", "checkpoint")
 
@@ -56,6 +57,7 @@ def main(cfg: DictConfig) -> dict:
     if cfg.resume:
         cfg = resumed_config(cfg)
     validate_config(cfg)  # bad input fails here, before anything is built
+    check_video_config(cfg)
     torch.set_num_threads(int(cfg.num_threads))
     run_dir = Path(cfg.resume) if cfg.resume else Path(HydraConfig.get().runtime.output_dir)
     if cfg.num_seeds > 1:  # many seeds in one process, updated together
@@ -69,6 +71,8 @@ def main(cfg: DictConfig) -> dict:
     else:
         OmegaConf.save(cfg, run_dir / "config.yaml")
     loggers = make_loggers(cfg, run_dir, name=run_dir.name)
+    # None unless video.every_n_evals > 0: an extra greedy episode, rendered, every N evals
+    video = make_eval_video(cfg, run_dir, loggers, counters["step"] // int(cfg.eval_interval))
 
     first_step, episode = counters["step"] + 1, counters["episode"]
     if first_step > int(cfg.total_steps):
@@ -120,6 +124,8 @@ def main(cfg: DictConfig) -> dict:
                 if isinstance(run.teacher, SimulatedTeacher):
                     metrics["eval/feedback_probability"] = run.teacher.probability()
                 log_metrics(loggers, metrics, step)
+                if video is not None:
+                    video.maybe_record(run.policy, step)
                 interval_steps, interval_corrections = 0, 0
                 if cfg.checkpoint:
                     save_run_state(run, run_dir, {"step": step, "episode": episode})
@@ -135,6 +141,8 @@ def main(cfg: DictConfig) -> dict:
     finally:
         pbar.close()
         collector.shutdown()
+        if video is not None:
+            video.close()
         save_models(run, run_dir)
         finish(loggers)
     return last_eval

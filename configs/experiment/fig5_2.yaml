@@ -1,0 +1,35 @@
+# @package _global_
+# Figure 5.2 (and Annex B, Figure B.2) of the thesis: the buffer size K in {3000, 15000, 30000}
+# (10%, 50% and 100% of a training's corrections, section 4.1.1) at a fixed error magnitude e,
+# relative observations, BD-COACH and D-COACH on the three Meta-World tasks; 18 jobs, each
+# training num_seeds seeds in one process (torchrl_coach/vectorized.py).
+#
+#   python recipes/train.py -m +experiment=fig5_2
+#   python recipes/plot.py multirun/fig5_2/<date> --out figures/fig5_2
+#
+# Fixed e = 0.1. The thesis states the three e values (0.01, 0.1, 1) but not which one Figure
+# 5.2 holds fixed (that sits in the figure, not in its text); 0.1 is the middle one.
+# The cell (e = 0.1, K = 15000) is also a cell of fig5_1.
+# A command-line value of a swept key replaces its sweep, e.g. `env=plate_slide` runs one task.
+observation: relative
+error_magnitude: 0.1
+total_steps: 75000
+eval_interval: 2500
+eval_episodes: 5             # each policy evaluated five times (chapter 5)
+seed: 0
+num_seeds: 20                # 20 trainings per curve (chapter 5): seeds 0..19
+teacher:                     # the simulated teacher of section 4.1.5: P_h = 0.9 exp(-1.5e-5 t)
+  kind: simulated
+  alpha: 0.9
+  tau: 1.5e-5
+  epsilon: 0.1
+
+hydra:
+  sweeper:
+    params:
+      env: plate_slide,drawer_open,button_press_topdown
+      method: bd_coach,d_coach
+      buffer_size: 3000,15000,30000
+  sweep:
+    dir: multirun/fig5_2/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${env.name}/${method.name}/e${error_magnitude}_K${buffer_size}_${observation}

@@ -1,0 +1,46 @@
+# @package _global_
+# Figure 5.3 (and Annex B, Figure B.3) of the thesis: each method at its best (e, K) from
+# Figures 5.1 and 5.2, with relative against absolute observations, on the three Meta-World
+# tasks; 12 jobs, each training num_seeds seeds in one process (torchrl_coach/vectorized.py).
+#
+#   python recipes/train.py -m +experiment=fig5_3
+#   python recipes/plot.py multirun/fig5_3/<date> --out figures/fig5_3
+#
+# PLACEHOLDERS until fig5_1 and fig5_2 have been run here: the thesis does not print the chosen
+# (e, K), so `best` holds what its text says of Figures 5.1 and 5.2 (chapter 5.1):
+# * D-COACH: "a smaller error magnitude e leads to the worst success rate" and "the smaller
+#   buffer gets the highest success rate": e = 1, K = 3000.
+# * BD-COACH: "similar success rates ... independently of e" and "no clear relationship between
+#   K and success rate": the defaults e = 0.1, K = 15000 (100% on plate-slide here, docs/results.md).
+# Replace them with the best cells of the fig5_1 / fig5_2 runs, e.g. `best.d_coach.buffer_size=
+# 15000` on the command line. error_magnitude / buffer_size follow the job's method through
+# the interpolations below; setting them on the command line overrides both methods.
+best:
+  bd_coach:
+    error_magnitude: 0.1
+    buffer_size: 15000
+  d_coach:
+    error_magnitude: 1.0
+    buffer_size: 3000
+error_magnitude: ${best.${method.name}.error_magnitude}
+buffer_size: ${best.${method.name}.buffer_size}
+total_steps: 75000
+eval_interval: 2500
+eval_episodes: 5             # each policy evaluated five times (chapter 5)
+seed: 0
+num_seeds: 20                # 20 trainings per curve (chapter 5): seeds 0..19
+teacher:                     # the simulated teacher of section 4.1.5: P_h = 0.9 exp(-1.5e-5 t)
+  kind: simulated
+  alpha: 0.9
+  tau: 1.5e-5
+  epsilon: 0.1
+
+hydra:
+  sweeper:
+    params:
+      env: plate_slide,drawer_open,button_press_topdown
+      method: bd_coach,d_coach
+      observation: relative,absolute
+  sweep:
+    dir: multirun/fig5_3/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${env.name}/${method.name}/e${error_magnitude}_K${buffer_size}_${observation}
