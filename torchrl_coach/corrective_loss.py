@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 from dataclasses import dataclass
 
 import torch
@@ -10,7 +9,8 @@ from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModule, dispatch
 from tensordict.utils import NestedKey
 from torchrl.data import TensorSpec
-from torchrl.objectives.common import LossModule
+
+from torchrl_coach._loss_base import CoachLossBase
 
 
 def corrective_target(
@@ -31,7 +31,7 @@ def _as_vector(value: torch.Tensor | float | list[float], name: str) -> torch.Te
     return t
 
 
-class CorrectivePolicyLoss(LossModule):
+class CorrectivePolicyLoss(CoachLossBase):
     """The corrective policy loss of D-COACH and BD-COACH.
 
     ``loss_policy = 0.5 * mean((pi(s) - a_target)^2)`` with the detached target
@@ -115,8 +115,7 @@ class CorrectivePolicyLoss(LossModule):
         human_model: TensorDictModule | None = None,
         functional: bool = True,
     ) -> None:
-        self._functional = functional
-        super().__init__()
+        super().__init__(functional=functional)
         e = _as_vector(error_magnitude, "error_magnitude")
         if not bool((e > 0).all()) or not bool(torch.isfinite(e).all()):
             raise ValueError(f"error_magnitude (e) must be > 0, got {error_magnitude}.")
@@ -125,29 +124,8 @@ class CorrectivePolicyLoss(LossModule):
         self.register_buffer("error_magnitude", e)
         self.register_buffer("action_low", _as_vector(action_low, "action_low"))
         self.register_buffer("action_high", _as_vector(action_high, "action_high"))
-        if functional:
-            self.convert_to_functional(actor_network, "actor_network")
-        else:
-            self.actor_network = actor_network
-            self.actor_network_params = None
-        if human_model is not None and functional:
-            self.convert_to_functional(human_model, "human_model")
-        else:
-            self.human_model = human_model
-            self.human_model_params = None
-
-    @property
-    def functional(self) -> bool:
-        return self._functional
-
-    def _params(self, name: str):
-        params = getattr(self, f"{name}_params")
-        if params is None:
-            return contextlib.nullcontext()
-        return params.to_module(getattr(self, name))
-
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        pass
+        self._register(actor_network, "actor_network")
+        self._register(human_model, "human_model")
 
     @property
     def uses_human_model(self) -> bool:

@@ -2,17 +2,17 @@
 
 from __future__ import annotations
 
-import contextlib
 from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModule, dispatch
 from tensordict.utils import NestedKey
-from torchrl.objectives.common import LossModule
+
+from torchrl_coach._loss_base import CoachLossBase
 
 
-class HumanModelLoss(LossModule):
+class HumanModelLoss(CoachLossBase):
     """Regression of the human model ``H(s, a)`` onto the teacher's feedback.
 
     ``loss_human_model = 0.5 * mean((H(s, a) - h)^2)`` over a mini-batch of
@@ -70,20 +70,8 @@ class HumanModelLoss(LossModule):
     target_human_model_params: TensorDictParams | None
 
     def __init__(self, human_model: TensorDictModule, *, functional: bool = True) -> None:
-        self._functional = functional
-        super().__init__()
-        if functional:
-            self.convert_to_functional(human_model, "human_model")
-        else:
-            self.human_model = human_model
-            self.human_model_params = None
-
-    @property
-    def functional(self) -> bool:
-        return self._functional
-
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        pass
+        super().__init__(functional=functional)
+        self._register(human_model, "human_model")
 
     @property
     def in_keys(self) -> list[NestedKey]:
@@ -93,11 +81,7 @@ class HumanModelLoss(LossModule):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         feedback = tensordict.get(self.tensor_keys.feedback)
         inputs = tensordict.select(*self.human_model.in_keys)
-        with (
-            self.human_model_params.to_module(self.human_model)
-            if self.functional
-            else contextlib.nullcontext()
-        ):
+        with self._params("human_model"):
             predicted = self.human_model(inputs).get(self.tensor_keys.predicted_feedback)
         loss = human_model_loss(predicted, feedback)
         return TensorDict({"loss_human_model": loss}, batch_size=[])
