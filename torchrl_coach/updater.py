@@ -76,6 +76,19 @@ def plan_step(
     )
 
 
+def check_update_settings(
+    buffer_sampling_rate: int, policy_lr: float, human_model_lr: float
+) -> None:
+    """Raises ``ValueError`` on a non-positive ``b`` or learning rate."""
+    if not isinstance(buffer_sampling_rate, int) or buffer_sampling_rate < 1:
+        raise ValueError(
+            f"buffer_sampling_rate (b) must be a positive integer, got {buffer_sampling_rate!r}."
+        )
+    for name, lr in (("policy_lr", policy_lr), ("human_model_lr", human_model_lr)):
+        if not lr > 0:
+            raise ValueError(f"{name} must be > 0, got {lr}.")
+
+
 def _adam(params, lr: float) -> torch.optim.Adam:
     # The fused kernel makes one Adam step on the (512, 512) human model about
     # 4x cheaper on CPU than the default for-each implementation; at batch 20
@@ -150,13 +163,7 @@ class CoachUpdater:
         self.method = check_method(method)
         if self.method == "bd_coach" and human_model is None:
             raise ValueError("method='bd_coach' needs a human_model (H(s, a)).")
-        if not isinstance(buffer_sampling_rate, int) or buffer_sampling_rate < 1:
-            raise ValueError(
-                f"buffer_sampling_rate (b) must be a positive integer, got {buffer_sampling_rate!r}."
-            )
-        for name, lr in (("policy_lr", policy_lr), ("human_model_lr", human_model_lr)):
-            if not lr > 0:
-                raise ValueError(f"{name} must be > 0, got {lr}.")
+        check_update_settings(buffer_sampling_rate, policy_lr, human_model_lr)
         self.policy = policy
         self.human_model = human_model if self.method == "bd_coach" else None
         self.buffer = buffer

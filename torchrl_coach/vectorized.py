@@ -67,7 +67,7 @@ from torchrl_coach.masked_adam import MaskedAdam
 from torchrl_coach.models import make_human_model, make_policy
 from torchrl_coach.teacher_transform import TeacherTransform, has_feedback
 from torchrl_coach.tracking import finish, log_metrics, make_loggers
-from torchrl_coach.updater import check_method, plan_step
+from torchrl_coach.updater import check_method, check_update_settings, plan_step
 
 # Element-wise activations: applying them to a stacked tensor is applying them per run.
 _ELEMENTWISE = (
@@ -372,10 +372,7 @@ class VectorizedCoachUpdater:
             raise ValueError(f"{len(human_models)} human models for {self.num_runs} policies.")
         if buffer.num_runs != self.num_runs:
             raise ValueError(f"the buffer holds {buffer.num_runs} runs, not {self.num_runs}.")
-        if not isinstance(buffer_sampling_rate, int) or buffer_sampling_rate < 1:
-            raise ValueError(
-                f"buffer_sampling_rate (b) must be a positive integer, got {buffer_sampling_rate!r}."
-            )
+        check_update_settings(buffer_sampling_rate, policy_lr, human_model_lr)
         # The single run's loss validates e and the bounds and holds them as tensors.
         bounds = CorrectivePolicyLoss(
             policies[0], error_magnitude=error_magnitude, action_spec=action_spec, functional=False
