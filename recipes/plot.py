@@ -12,7 +12,13 @@ method and condition (error magnitude, buffer size, observation) and draws:
 * ``<out>_feedback.png/.pdf``: percent of time steps with feedback per
   episode, against the episode (Annex B);
 * ``<out>_success.csv``, ``<out>_corrections.csv``: the aggregated numbers the
-  success figure is drawn from, and the cumulative corrections at each evaluation.
+  success figure is drawn from, and the cumulative corrections at each evaluation;
+* ``<out>_final.csv``: one row per group: the success rate at the last
+  evaluation and averaged over the last five, and the corrections at the end
+  (mean and standard deviation across seeds), also printed as a Markdown table.
+
+Curves of one condition share a colour across methods, so a panel reads as
+pairs (solid BD-COACH, dotted D-COACH) per condition.
 """
 
 from __future__ import annotations
@@ -90,16 +96,21 @@ def aggregate(runs: list[Path], prefix: str, metric: str, x: str | None = None):
 
 def draw(curves, ylabel: str, xlabel: str, scale: float, path: Path) -> None:
     tasks = sorted({g.task for g in curves})
+    conditions = sorted({g.condition for g in curves})
+    colour = {c: f"C{i % 10}" for i, c in enumerate(conditions)}
     fig, axes = plt.subplots(1, len(tasks), figsize=(5 * len(tasks), 3.8), squeeze=False)
     for ax, task in zip(axes[0], tasks):
-        for group in sorted((g for g in curves if g.task == task), key=lambda g: g.method):
+        in_task = (g for g in curves if g.task == task)
+        for group in sorted(in_task, key=lambda g: (g.condition, g.method)):
             points = curves[group]
             xs = [p[0] for p in points]
             mean = [scale * p[1] for p in points]
             std = [scale * p[2] for p in points]
             n = max(p[3] for p in points)
             label = f"{LABEL.get(group.method, group.method)} ({group.condition}; {n} seeds)"
-            (line,) = ax.plot(xs, mean, STYLE.get(group.method, "--"), label=label)
+            (line,) = ax.plot(
+                xs, mean, STYLE.get(group.method, "--"), color=colour[group.condition], label=label
+            )
             # rates: the band stays within [0, 100] %
             lo = [max(0.0, m - s) for m, s in zip(mean, std)]
             hi = [min(100.0, m + s) for m, s in zip(mean, std)]
@@ -124,6 +135,83 @@ def write_csv(curves, path: Path) -> None:
                 writer.writerow(
                     [g.task, g.method, g.condition, int(step), f"{m:.4f}", f"{s:.4f}", n]
                 )
+
+
+def per_seed_final(runs: list[Path], last: int = 5) -> dict[Group, list[dict[str, float]]]:
+    """Per group, one entry per seed: its last evaluation and its mean over the last ``last``."""
+    out: dict[Group, list[dict[str, float]]] = defaultdict(list)
+    for run in runs:
+        table = read_scalars(run, prefix="eval/")
+        steps = sorted(s for s, row in table.items() if "success_rate" in row)
+        if not steps:
+            continue
+        tail = [table[s]["success_rate"] for s in steps[-last:]]
+        corrections = [table[s].get("cumulative_corrections") for s in steps]
+        out[group_of(run)].append(
+            {
+                "step": steps[-1],
+                "final": table[steps[-1]]["success_rate"],
+                "last": sum(tail) / len(tail),
+                "corrections": corrections[-1] if corrections[-1] is not None else math.nan,
+            }
+        )
+    return out
+
+
+FINAL_COLUMNS = [
+    "task", "method", "condition", "seeds", "final_step",
+    "final_success_mean", "final_success_std", "last5_success_mean", "last5_success_std",
+    "corrections_mean", "corrections_std",
+]  # fmt: skip
+
+
+def write_final(runs: list[Path], path: Path) -> list[dict[str, str]]:
+    """``<out>_final.csv``; returns its rows."""
+    rows = []
+    for g, seeds in sorted(per_seed_final(runs).items(), key=lambda kv: group_key(kv[0])):
+        final_m, final_s = mean_std([s["final"] for s in seeds])
+        last_m, last_s = mean_std([s["last"] for s in seeds])
+        corr_m, corr_s = mean_std([s["corrections"] for s in seeds])
+        rows.append(
+            {
+                "task": g.task,
+                "method": g.method,
+                "condition": g.condition,
+                "seeds": str(len(seeds)),
+                "final_step": str(int(min(s["step"] for s in seeds))),
+                "final_success_mean": f"{final_m:.4f}",
+                "final_success_std": f"{final_s:.4f}",
+                "last5_success_mean": f"{last_m:.4f}",
+                "last5_success_std": f"{last_s:.4f}",
+                "corrections_mean": f"{corr_m:.1f}",
+                "corrections_std": f"{corr_s:.1f}",
+            }
+        )
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=FINAL_COLUMNS)
+        writer.writeheader()
+        writer.writerows(rows)
+    return rows
+
+
+def group_key(g: Group) -> tuple[str, str, str]:
+    return (g.task, g.method, g.condition)
+
+
+def markdown_table(rows: list[dict[str, str]]) -> str:
+    lines = [
+        "| task | method | condition | seeds | step | final success | last 5 evals | corrections |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['task']} | {LABEL.get(r['method'], r['method'])} | {r['condition']} "
+            f"| {r['seeds']} | {r['final_step']} "
+            f"| {float(r['final_success_mean']):.2f} ± {float(r['final_success_std']):.2f} "
+            f"| {float(r['last5_success_mean']):.2f} ± {float(r['last5_success_std']):.2f} "
+            f"| {float(r['corrections_mean']):.0f} ± {float(r['corrections_std']):.0f} |"
+        )
+    return "\n".join(lines)
 
 
 def main() -> None:
@@ -154,6 +242,8 @@ def main() -> None:
         1.0,
         args.out.with_name(args.out.name + "_feedback"),
     )
+    rows = write_final(runs, args.out.with_name(args.out.name + "_final.csv"))
+    print(markdown_table(rows))
     print(f"{len(runs)} runs in {len(success)} groups -> {args.out}_success.png, _feedback.png")
 
 

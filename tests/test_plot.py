@@ -19,6 +19,9 @@ def fake_run(folder: Path, method: str, success: list[float]) -> None:
     logger = CSVLogger(exp_name="logs", log_dir=str(folder))
     for i, value in enumerate(success):
         logger.log_scalar("eval/success_rate", value, step=1000 * (i + 1))
+        logger.log_scalar(
+            "eval/cumulative_corrections", 100 * (i + 1) * len(method), 1000 * (i + 1)
+        )
         logger.log_scalar("episode/feedback_rate", 50.0 - 10 * i, step=100 * (i + 1))
         logger.log_scalar("episode/index", i + 1, step=100 * (i + 1))
 
@@ -51,3 +54,10 @@ def test_plot_aggregates_seeds(tmp_path):
         (3000, 1.0, 2),
     ]
     assert float(bd[0]["std"]) == 0.1
+    final = {r["method"]: r for r in csv.DictReader((tmp_path / "fig" / "x_final.csv").open())}
+    assert final["bd_coach"]["seeds"] == "2" and final["d_coach"]["seeds"] == "1"
+    assert float(final["bd_coach"]["final_success_mean"]) == 1.0
+    # last-5 mean over the 3 evaluations each seed has: (0.2+0.6+1)/3 and (0.4+0.8+1)/3
+    assert abs(float(final["bd_coach"]["last5_success_mean"]) - 4.0 / 6) < 1e-4
+    assert float(final["d_coach"]["corrections_mean"]) == 300 * len("d_coach")
+    assert "| plate-slide | BD-COACH |" in proc.stdout
