@@ -14,6 +14,7 @@ from hydra import compose, initialize_config_dir
 from tensordict import TensorDict
 
 from torchrl_coach import CoachUpdater, make_correction_buffer, make_human_model, make_policy
+from torchrl_coach.checkpoint import load_checkpoint
 from torchrl_coach.experiment import build_run, load_policy, make_collector, validate_config
 from torchrl_coach.human_model_loss import human_model_loss
 from torchrl_coach.masked_adam import MaskedAdam
@@ -283,30 +284,39 @@ def test_num_seeds_is_validated():
         validate_config(config("num_seeds=0"))
 
 
-def test_recipe_with_several_seeds(tmp_path):
+def train_seeds(run_dir, *overrides, check=True):
     env = {**os.environ, "WANDB_MODE": "offline"}
     cmd = [
         sys.executable,
         str(ROOT / "recipes" / "train.py"),
-        f"hydra.run.dir={tmp_path}",
+        f"hydra.run.dir={run_dir}",
         "progress=false",
+        *overrides,
+    ]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
+    if check:
+        assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc
+
+
+def summary_steps(run_dir):
+    with (run_dir / "summary.csv").open() as f:
+        return [(int(r["step"]), int(r["seed"])) for r in csv.DictReader(f)]
+
+
+def test_recipe_with_several_seeds_and_resume(tmp_path):
+    train_seeds(
+        tmp_path,
         "num_seeds=2",
         "seed=3",
         "total_steps=300",
         "eval_interval=150",
         "eval_episodes=1",
         "env.max_episode_steps=100",
-    ]
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    )
     with (tmp_path / "summary.csv").open() as f:
         rows = list(csv.DictReader(f))
-    assert [(int(r["step"]), int(r["seed"])) for r in rows] == [
-        (150, 3),
-        (150, 4),
-        (300, 3),
-        (300, 4),
-    ]
+    assert summary_steps(tmp_path) == [(150, 3), (150, 4), (300, 3), (300, 4)]
     with (tmp_path / "aggregate.csv").open() as f:
         agg = list(csv.DictReader(f))
     assert [int(r["step"]) for r in agg] == [150, 300]
@@ -320,4 +330,25 @@ def test_recipe_with_several_seeds(tmp_path):
         assert 0 < evals[300]["cumulative_corrections"] <= 300
         policy, human_model, meta = load_policy(tmp_path / f"seed_{seed}")
         assert meta["method"] == "bd_coach" and human_model is not None
-    assert (tmp_path / "checkpoint.pt").is_file()
+    before, _ = load_checkpoint(tmp_path / "checkpoint.pt")
+    assert before["step"] == 300
+
+    # Resume: a row written after the last checkpoint (by a run that died) is made again.
+    with (tmp_path / "summary.csv").open("a") as f:
+        f.write("450,3" + ",0" * 14 + "\n")
+    train_seeds(tmp_path / "hydra", f"resume={tmp_path}", "total_steps=450")
+    assert summary_steps(tmp_path) == [(150, 3), (150, 4), (300, 3), (300, 4), (450, 3), (450, 4)]
+    after, _ = load_checkpoint(tmp_path / "checkpoint.pt")
+    assert after["step"] == 450 and after["updater"]["t"] == 450
+    # Counters go on from the checkpoint: step 300's corrections plus those of 150 more steps.
+    grew = after["updater"]["counts"]["corrections"] - before["updater"]["counts"]["corrections"]
+    assert bool((grew > 0).all()) and bool((grew <= 150).all())
+    assert after["teacher"]["t"] == 450  # one draw per step for the batch of runs
+
+    # A checkpoint of other seeds is refused, and nothing is written over it.
+    config = (tmp_path / "config.yaml").read_text().replace("seed: 3", "seed: 5")
+    (tmp_path / "config.yaml").write_text(config)
+    proc = train_seeds(tmp_path / "hydra2", f"resume={tmp_path}", "total_steps=600", check=False)
+    assert proc.returncode != 0 and "refusing" in proc.stderr
+    assert load_checkpoint(tmp_path / "checkpoint.pt")[0]["step"] == 450
+    assert len(summary_steps(tmp_path)) == 6

@@ -50,7 +50,7 @@ from torchrl.envs import EnvBase, ParallelEnv, SerialEnv, TransformedEnv
 from tqdm import tqdm
 
 from torchrl_coach.buffer import CORRECTION_KEYS
-from torchrl_coach.checkpoint import save_checkpoint
+from torchrl_coach.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from torchrl_coach.corrective_loss import CorrectivePolicyLoss, corrective_target
 from torchrl_coach.envs import make_env
 from torchrl_coach.experiment import (
@@ -703,13 +703,24 @@ def _std(values: torch.Tensor) -> float:
 
 
 class _Table:
-    """A CSV file written one row at a time (flushed, so a killed run keeps its rows)."""
+    """A CSV file written one row at a time (flushed, so a killed run keeps its rows).
 
-    def __init__(self, path: Path, columns: list[str]) -> None:
+    ``resume_after=step`` continues an existing file: its rows up to ``step``
+    (the resumed checkpoint) are kept, later ones (written after the last
+    checkpoint by the run that died) are dropped, since they are made again.
+    """
+
+    def __init__(self, path: Path, columns: list[str], resume_after: int | None = None) -> None:
         self.columns = columns
+        kept: list[list[str]] = []
+        if resume_after is not None and path.is_file():
+            with path.open(newline="") as f:
+                rows = list(csv.reader(f))
+            kept = [row for row in rows[1:] if row and int(float(row[0])) <= resume_after]
         self._file = path.open("w", newline="")
         self._writer = csv.writer(self._file)
         self._writer.writerow(columns)
+        self._writer.writerows(kept)
         self._file.flush()
 
     def write(self, row: dict[str, Any]) -> None:
@@ -720,6 +731,29 @@ class _Table:
         self._file.close()
 
 
+VECTORIZED_CHECKPOINT = "checkpoint.pt"
+
+
+def restore_vectorized_state(run: VectorizedRun, run_dir: str | Path) -> tuple[int, torch.Tensor]:
+    """Loads the checkpoint of :func:`train_vectorized` into ``run``: ``(step, episodes)``.
+
+    Refuses (``CheckpointError``) a checkpoint of another task, method,
+    observation, network size, number of seeds or first seed.
+    """
+    n = len(run.seeds)
+    payload, _ = load_checkpoint(
+        Path(run_dir) / VECTORIZED_CHECKPOINT, expected_meta={**run.meta, "num_seeds": n}
+    )
+    if list(payload["seeds"]) != run.seeds:
+        raise CheckpointError(
+            f"checkpoint holds seeds {list(payload['seeds'])}, this run trains {run.seeds}; "
+            "refusing to resume."
+        )
+    run.updater.load_state_dict(payload["updater"])
+    run.teacher.load_state_dict(payload["teacher"])
+    return int(payload["step"]), payload["episode"].clone()
+
+
 def train_vectorized(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     """``recipes/train.py`` for ``num_seeds`` runs at once.
 
@@ -727,17 +761,30 @@ def train_vectorized(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     ``models.pt``), and ``summary.csv`` (one row per seed and evaluation) and
     ``aggregate.csv`` (mean and standard deviation across seeds per evaluation).
     """
-    if cfg.get("resume"):
-        raise ValueError("resume is not supported with num_seeds > 1 (yet).")
     torch.set_num_threads(int(cfg.num_threads))
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     run = build_vectorized_run(cfg)
     updater, seeds, n = run.updater, run.seeds, len(run.seeds)
+    total, interval = int(cfg.total_steps), int(cfg.eval_interval)
+    done_steps, episode = 0, torch.zeros(n, dtype=torch.long)
+    if cfg.get("resume"):
+        # Networks, optimizers, buffers, teacher streams and counters of the last
+        # evaluation; the envs start new episodes, as a resumed single run does.
+        try:
+            done_steps, episode = restore_vectorized_state(run, run_dir)
+        except Exception:
+            run.close()
+            raise
+        if done_steps >= total:
+            run.close()
+            raise ValueError(f"the run already holds {done_steps} >= total_steps steps.")
+    else:
+        OmegaConf.save(cfg, run_dir / "config.yaml")
+    resume_after = done_steps if cfg.get("resume") else None
     loggers = [
         make_loggers(cfg, run_dir / f"seed_{s}", name=f"{run_dir.name}_seed{s}") for s in seeds
     ]
-    OmegaConf.save(cfg, run_dir / "config.yaml")
     losses = ["loss_single_update", "loss_batch_update"]
     losses += ["loss_human_model"] if updater.method == "bd_coach" else []
     eval_keys = ["success_rate", "return", "episode_length"]
@@ -755,6 +802,7 @@ def train_vectorized(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
             *losses,
             "wall_time",
         ],
+        resume_after,
     )
     aggregate = _Table(
         run_dir / "aggregate.csv",
@@ -767,17 +815,19 @@ def train_vectorized(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
             "feedback_rate_std",
             "wall_time",
         ],
+        resume_after,
     )
-    total, interval = int(cfg.total_steps), int(cfg.eval_interval)
     zeros = partial(torch.zeros, n, dtype=torch.long)
-    episode, episode_steps, episode_corrections, interval_corrections = (zeros() for _ in range(4))
+    episode_steps, episode_corrections, interval_corrections = (zeros() for _ in range(3))
     interval_steps = 0
     last = {"success_rate": float("nan")}
     start = time.perf_counter()
-    pbar = tqdm(total=total, disable=not cfg.progress, unit="step", desc=f"{n} seeds")
+    pbar = tqdm(
+        total=total, initial=done_steps, disable=not cfg.progress, unit="step", desc=f"{n} seeds"
+    )
     td = run.env.reset()
     try:
-        for step in range(1, total + 1):
+        for step in range(done_steps + 1, total + 1):
             # Run r's policy acts in env r; then each env steps (and, where its
             # episode ended, resets on its own) and the teacher judges the step.
             with timeit("vec/act"):
@@ -864,7 +914,7 @@ def train_vectorized(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                 interval_corrections.zero_()
                 if cfg.checkpoint:
                     save_checkpoint(
-                        run_dir / "checkpoint.pt",
+                        run_dir / VECTORIZED_CHECKPOINT,
                         {
                             "updater": updater.state_dict(),
                             "teacher": run.teacher.state_dict(),
