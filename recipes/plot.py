@@ -64,6 +64,42 @@ def run_config(run: Path):
     raise FileNotFoundError(f"no config.yaml at or above {run}")
 
 
+def parse_select(text: str) -> dict[str, str]:
+    """``"method=bd_coach,error_magnitude=0.1"`` -> ``{"method": "bd_coach", ...}``."""
+    out = {}
+    for item in text.split(","):
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"--select takes key=value[,key=value...], got {text!r}.")
+        out[key.strip()] = value.strip()
+    return out
+
+
+def _same(value, wanted: str) -> bool:
+    try:  # numbers compare as numbers: 0.1 == 0.10, 15000 == 15000.0
+        return float(value) == float(wanted)
+    except (TypeError, ValueError):
+        return str(value) == wanted
+
+
+def matches(run: Path, selects: list[dict[str, str]]) -> bool:
+    """Whether the run's config matches any of ``selects`` (all keys of one); no selects: yes.
+
+    ``method`` and ``env`` compare with ``method.name`` and ``env.name``.
+    """
+    if not selects:
+        return True
+    cfg = run_config(run)
+    for select in selects:
+        ok = True
+        for key, wanted in select.items():
+            path = f"{key}.name" if key in ("method", "env") else key
+            ok &= _same(OmegaConf.select(cfg, path), wanted)
+        if ok:
+            return True
+    return False
+
+
 def group_of(run: Path) -> Group:
     cfg = run_config(run)
     condition = f"e={cfg.error_magnitude}, K={cfg.buffer_size}"
@@ -218,10 +254,25 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("roots", nargs="+", type=Path, help="folders holding run folders")
     parser.add_argument("--out", type=Path, default=Path("figures/results"))
+    parser.add_argument(
+        "--select",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE[,KEY=VALUE...]",
+        help="keep the runs whose config matches all pairs of one --select (repeatable: any); "
+        "e.g. --select error_magnitude=0.1,buffer_size=15000 --select method=d_coach",
+    )
     args = parser.parse_args()
-    runs = find_runs(args.roots)
+    try:
+        selects = [parse_select(text) for text in args.select]
+    except ValueError as err:
+        parser.error(str(err))
+    runs = [run for run in find_runs(args.roots) if matches(run, selects)]
     if not runs:
-        parser.error(f"no run folders (with {LOG_SUBDIR}/scalars) under {args.roots}")
+        parser.error(
+            f"no run folders (with {LOG_SUBDIR}/scalars) under {args.roots}"
+            + (f" matching --select {args.select}" if selects else "")
+        )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     success = aggregate(runs, "eval/", "success_rate")
     draw(

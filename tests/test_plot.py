@@ -61,3 +61,30 @@ def test_plot_aggregates_seeds(tmp_path):
     assert abs(float(final["bd_coach"]["last5_success_mean"]) - 4.0 / 6) < 1e-4
     assert float(final["d_coach"]["corrections_mean"]) == 300 * len("d_coach")
     assert "| plate-slide | BD-COACH |" in proc.stdout
+
+
+def test_plot_selects_runs_by_config(tmp_path):
+    fake_run(tmp_path / "runs" / "a", "bd_coach", [0.2, 0.6, 1.0])
+    fake_run(tmp_path / "runs" / "c", "d_coach", [0.0, 0.2, 0.4])
+    out = tmp_path / "fig" / "x"
+    cmd = [sys.executable, str(ROOT / "recipes" / "plot.py"), str(tmp_path / "runs")]
+    proc = subprocess.run(
+        [*cmd, "--out", str(out), "--select", "method=d_coach,error_magnitude=0.10"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr
+    rows = list(csv.DictReader((tmp_path / "fig" / "x_final.csv").open()))
+    assert [r["method"] for r in rows] == ["d_coach"]
+    proc = subprocess.run(
+        [*cmd, "--out", str(out), "--select", "buffer_size=3000"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode != 0 and "matching --select" in proc.stderr
+    proc = subprocess.run(
+        [*cmd, "--select", "buffer_size"], capture_output=True, text=True, timeout=120
+    )
+    assert proc.returncode != 0 and "key=value" in proc.stderr
