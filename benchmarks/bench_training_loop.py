@@ -6,9 +6,14 @@ In one run, on the same task and seed, for the feedback-heavy first steps:
    TorchRL, no learning;
 2. the full BD-COACH training loop of ``recipes/train.py`` (collector, teacher
    transform, corrections buffer, single and batch updates);
-3. the same with D-COACH.
+3. the same with D-COACH;
+4. for reference, Algorithm 4 written as a plain PyTorch loop with care and
+   without TorchRL: Meta-World's env, the oracle teacher, the same networks and
+   fused Adam, a preallocated tensor buffer. It does the same arithmetic as (2)
+   on the same schedule, so (4)/(1) is about the floor this target sits on: the
+   human model's updates alone cost more than a bare env step.
 
-The three loops run in alternating chunks of steps, so that a machine shared
+The loops run in alternating chunks of steps, so that a machine shared
 with other work slows them alike. Prints steps/s of each, the ratios (2)/(1)
 and (3)/(1) in time per step, and how the time of (2) and (3) splits between
 the updates and the collector (torchrl's ``timeit``).
@@ -51,6 +56,66 @@ def bare_loop(task: str, seed: int) -> Iterator[None]:
         yield
 
 
+def plain_loop(task: str, seed: int, steps: int) -> Iterator[None]:
+    """Algorithm 4 by hand: no TorchRL, no TensorDict; one step per ``next``."""
+    import math
+
+    import metaworld.policies as policies
+    from metaworld.env_dict import ALL_V3_ENVIRONMENTS_GOAL_OBSERVABLE
+
+    from torchrl_coach.envs.metaworld import observation_from_state
+    from torchrl_coach.models import make_human_model, make_policy
+
+    name, policy_name = METAWORLD_TASKS[task]
+    env = ALL_V3_ENVIRONMENTS_GOAL_OBSERVABLE[f"{name}-goal-observable"](seed=seed)
+    env._freeze_rand_vec = False
+    env.seeded_rand_vec = True
+    oracle = getattr(policies, policy_name)()
+    torch.manual_seed(seed)
+    policy, human_model = make_policy(6, 4).module, make_human_model(6, 4).module
+    policy_opt = torch.optim.Adam(policy.parameters(), lr=1e-3, fused=True)
+    human_opt = torch.optim.Adam(human_model.parameters(), lr=1e-3, fused=True)
+    capacity, batch, b, e, epsilon = 15000, 20, 10, 0.1, 0.1
+    buf_obs, buf_act, buf_h = (
+        torch.zeros(capacity, 6),
+        torch.zeros(capacity, 4),
+        torch.zeros(capacity, 4),
+    )
+    size = cursor = 0
+    rng = torch.Generator().manual_seed(seed)
+
+    def fit(net, opt, x, target):
+        opt.zero_grad(set_to_none=True)
+        (0.5 * (net(x) - target).pow(2).mean()).backward()
+        opt.step()
+
+    state, _ = env.reset()
+    for t in range(1, steps + 1):
+        obs = torch.from_numpy(observation_from_state(state, "relative")).float()
+        with torch.no_grad():
+            action = policy(obs)
+        diff = torch.from_numpy(oracle.get_action(state).clip(-1, 1)).float() - action
+        p_h = 0.9 * math.exp(-1.5e-5 * t)
+        h = torch.sign(diff) * (diff.abs() > epsilon) * float(torch.rand(1, generator=rng) < p_h)
+        state, _, _, truncated, info = env.step(action.numpy())
+        corrected = bool(h.any())
+        if corrected:  # single update, then append (Algorithm 4, lines 7-12)
+            fit(policy, policy_opt, obs[None], (action + e * h).clamp(-1, 1)[None])
+            buf_obs[cursor], buf_act[cursor], buf_h[cursor] = obs, action, h
+            cursor, size = (cursor + 1) % capacity, min(size + 1, capacity)
+        if (corrected or t % b == 0) and size >= batch:  # lines 13-18
+            idx = torch.randint(0, size, (batch,))
+            s = buf_obs[idx]
+            fit(human_model, human_opt, torch.cat([s, buf_act[idx]], -1), buf_h[idx])
+            with torch.no_grad():
+                a = policy(s)
+                label = (a + e * human_model(torch.cat([s, a], -1))).clamp(-1, 1)
+            fit(policy, policy_opt, s, label)
+        if truncated or info["success"]:
+            state, _ = env.reset()
+        yield
+
+
 def training_loop(method: str, task_cfg: str, steps: int, seed: int) -> Iterator[None]:
     """The recipe's loop (collector + teacher + updater): one step per ``next``."""
     with initialize_config_dir(config_dir=CONFIGS, version_base="1.3"):
@@ -78,7 +143,7 @@ def measure(loops: dict[str, Iterator[None]], steps: int, chunk: int) -> dict[st
                 next(loop)
             spent[name] += time.perf_counter() - start
     for name, loop in loops.items():  # let the collectors finish and print their counts
-        if name != "bare":  # the bare loop never ends
+        if name not in ("bare", "plain"):  # the bare loop never ends
             for _ in loop:
                 pass
     return {name: t / (steps // chunk * chunk) for name, t in spent.items()}
@@ -99,6 +164,7 @@ def main() -> None:
         "bare": bare_loop(args.task, args.seed),
         "bd_coach": training_loop("bd_coach", task_cfg, args.steps, args.seed),
         "d_coach": training_loop("d_coach", task_cfg, args.steps, args.seed),
+        "plain": plain_loop(args.task, args.seed, args.steps),
     }
     timeit.erase()
     per_step = measure(loops, args.steps, args.chunk)
@@ -112,10 +178,12 @@ def main() -> None:
     print(f"(1) bare Meta-World loop with oracle : {1 / per_step['bare']:8.1f} steps/s")
     print(f"(2) BD-COACH training loop           : {1 / per_step['bd_coach']:8.1f} steps/s")
     print(f"(3) D-COACH training loop            : {1 / per_step['d_coach']:8.1f} steps/s")
+    print(f"(4) Algorithm 4, plain PyTorch loop  : {1 / per_step['plain']:8.1f} steps/s")
     print(
         f"time per step (2)/(1) = {per_step['bd_coach'] / per_step['bare']:.2f}x   (target <= 5x)"
     )
     print(f"time per step (3)/(1) = {per_step['d_coach'] / per_step['bare']:.2f}x")
+    print(f"time per step (4)/(1) = {per_step['plain'] / per_step['bare']:.2f}x   (reference)")
 
 
 if __name__ == "__main__":
