@@ -14,8 +14,9 @@ method and condition (error magnitude, buffer size, observation) and draws:
 * ``<out>_success.csv``, ``<out>_corrections.csv``: the aggregated numbers the
   success figure is drawn from, and the cumulative corrections at each evaluation;
 * ``<out>_final.csv``: one row per group: the success rate at the last
-  evaluation and averaged over the last five, and the corrections at the end
-  (mean and standard deviation across seeds), also printed as a Markdown table.
+  evaluation, averaged over the last five and over all evaluations (how fast
+  it learned), and the corrections at the end (mean and standard deviation
+  across seeds), also printed as a Markdown table.
 
 Curves of one condition share a colour across methods, so a panel reads as
 pairs (solid BD-COACH, dotted D-COACH) per condition.
@@ -181,13 +182,15 @@ def per_seed_final(runs: list[Path], last: int = 5) -> dict[Group, list[dict[str
         steps = sorted(s for s, row in table.items() if "success_rate" in row)
         if not steps:
             continue
-        tail = [table[s]["success_rate"] for s in steps[-last:]]
+        curve = [table[s]["success_rate"] for s in steps]
+        tail = curve[-last:]
         corrections = [table[s].get("cumulative_corrections") for s in steps]
         out[group_of(run)].append(
             {
                 "step": steps[-1],
                 "final": table[steps[-1]]["success_rate"],
                 "last": sum(tail) / len(tail),
+                "all": sum(curve) / len(curve),
                 "corrections": corrections[-1] if corrections[-1] is not None else math.nan,
             }
         )
@@ -197,7 +200,7 @@ def per_seed_final(runs: list[Path], last: int = 5) -> dict[Group, list[dict[str
 FINAL_COLUMNS = [
     "task", "method", "condition", "seeds", "final_step",
     "final_success_mean", "final_success_std", "last5_success_mean", "last5_success_std",
-    "corrections_mean", "corrections_std",
+    "all_evals_success_mean", "corrections_mean", "corrections_std",
 ]  # fmt: skip
 
 
@@ -207,6 +210,7 @@ def write_final(runs: list[Path], path: Path) -> list[dict[str, str]]:
     for g, seeds in sorted(per_seed_final(runs).items(), key=lambda kv: group_key(kv[0])):
         final_m, final_s = mean_std([s["final"] for s in seeds])
         last_m, last_s = mean_std([s["last"] for s in seeds])
+        all_m, _ = mean_std([s["all"] for s in seeds])
         corr_m, corr_s = mean_std([s["corrections"] for s in seeds])
         rows.append(
             {
@@ -219,6 +223,7 @@ def write_final(runs: list[Path], path: Path) -> list[dict[str, str]]:
                 "final_success_std": f"{final_s:.4f}",
                 "last5_success_mean": f"{last_m:.4f}",
                 "last5_success_std": f"{last_s:.4f}",
+                "all_evals_success_mean": f"{all_m:.4f}",
                 "corrections_mean": f"{corr_m:.1f}",
                 "corrections_std": f"{corr_s:.1f}",
             }
@@ -236,8 +241,9 @@ def group_key(g: Group) -> tuple[str, str, str]:
 
 def markdown_table(rows: list[dict[str, str]]) -> str:
     lines = [
-        "| task | method | condition | seeds | step | final success | last 5 evals | corrections |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| task | method | condition | seeds | step | final success | last 5 evals "
+        "| all evals | corrections |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in rows:
         lines.append(
@@ -245,6 +251,7 @@ def markdown_table(rows: list[dict[str, str]]) -> str:
             f"| {r['seeds']} | {r['final_step']} "
             f"| {float(r['final_success_mean']):.2f} ± {float(r['final_success_std']):.2f} "
             f"| {float(r['last5_success_mean']):.2f} ± {float(r['last5_success_std']):.2f} "
+            f"| {float(r['all_evals_success_mean']):.2f} "
             f"| {float(r['corrections_mean']):.0f} ± {float(r['corrections_std']):.0f} |"
         )
     return "\n".join(lines)

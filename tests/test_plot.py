@@ -59,6 +59,7 @@ def test_plot_aggregates_seeds(tmp_path):
     assert float(final["bd_coach"]["final_success_mean"]) == 1.0
     # last-5 mean over the 3 evaluations each seed has: (0.2+0.6+1)/3 and (0.4+0.8+1)/3
     assert abs(float(final["bd_coach"]["last5_success_mean"]) - 4.0 / 6) < 1e-4
+    assert abs(float(final["d_coach"]["all_evals_success_mean"]) - 0.2) < 1e-4
     assert float(final["d_coach"]["corrections_mean"]) == 300 * len("d_coach")
     assert "| plate-slide | BD-COACH |" in proc.stdout
 
