@@ -131,7 +131,18 @@ def aggregate(runs: list[Path], prefix: str, metric: str, x: str | None = None):
     }
 
 
-def draw(curves, ylabel: str, xlabel: str, scale: float, path: Path) -> None:
+def moving_average(values: list[float], window: int) -> list[float]:
+    """Trailing mean over up to ``window`` points (the first points average fewer)."""
+    out, total = [], 0.0
+    for i, v in enumerate(values):
+        total += v
+        if i >= window:
+            total -= values[i - window]
+        out.append(total / min(i + 1, window))
+    return out
+
+
+def draw(curves, ylabel: str, xlabel: str, scale: float, path: Path, smooth: int = 1) -> None:
     tasks = sorted({g.task for g in curves})
     conditions = sorted({g.condition for g in curves})
     colour = {c: f"C{i % 10}" for i, c in enumerate(conditions)}
@@ -141,8 +152,8 @@ def draw(curves, ylabel: str, xlabel: str, scale: float, path: Path) -> None:
         for group in sorted(in_task, key=lambda g: (g.condition, g.method)):
             points = curves[group]
             xs = [p[0] for p in points]
-            mean = [scale * p[1] for p in points]
-            std = [scale * p[2] for p in points]
+            mean = moving_average([scale * p[1] for p in points], smooth)
+            std = moving_average([scale * p[2] for p in points], smooth)
             n = max(p[3] for p in points)
             label = f"{LABEL.get(group.method, group.method)} ({group.condition}; {n} seeds)"
             (line,) = ax.plot(
@@ -269,6 +280,12 @@ def main() -> None:
         help="keep the runs whose config matches all pairs of one --select (repeatable: any); "
         "e.g. --select error_magnitude=0.1,buffer_size=15000 --select method=d_coach",
     )
+    parser.add_argument(
+        "--smooth",
+        type=int,
+        default=10,
+        help="feedback figure: trailing mean over this many episodes (1: none); CSVs stay raw",
+    )
     args = parser.parse_args()
     try:
         selects = [parse_select(text) for text in args.select]
@@ -292,13 +309,17 @@ def main() -> None:
     write_csv(success, args.out.with_name(args.out.name + "_success.csv"))
     corrections = aggregate(runs, "eval/", "cumulative_corrections")
     write_csv(corrections, args.out.with_name(args.out.name + "_corrections.csv"))
+    if args.smooth < 1:
+        parser.error(f"--smooth must be >= 1 episode, got {args.smooth}.")
     feedback = aggregate(runs, "episode/", "feedback_rate", x="index")
+    smoothed = f" (mean of {args.smooth} episodes)" if args.smooth > 1 else ""
     draw(
         feedback,
-        "time steps with feedback (%)",
+        "time steps with feedback (%)" + smoothed,
         "episode",
         1.0,
         args.out.with_name(args.out.name + "_feedback"),
+        smooth=args.smooth,
     )
     rows = write_final(runs, args.out.with_name(args.out.name + "_final.csv"))
     print(markdown_table(rows))

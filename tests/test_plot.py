@@ -64,6 +64,16 @@ def test_plot_aggregates_seeds(tmp_path):
     assert "| plate-slide | BD-COACH |" in proc.stdout
 
 
+def test_moving_average_is_a_trailing_mean():
+    sys.path.insert(0, str(ROOT / "recipes"))
+    try:
+        from plot import moving_average
+    finally:
+        sys.path.pop(0)
+    assert moving_average([2.0, 4.0, 6.0, 8.0], 2) == [2.0, 3.0, 5.0, 7.0]
+    assert moving_average([1.0, 5.0], 1) == [1.0, 5.0]
+
+
 def test_plot_selects_runs_by_config(tmp_path):
     fake_run(tmp_path / "runs" / "a", "bd_coach", [0.2, 0.6, 1.0])
     fake_run(tmp_path / "runs" / "c", "d_coach", [0.0, 0.2, 0.4])
