@@ -88,10 +88,13 @@ def test_figure_configs_sweep_the_thesis_grid(figure):
         if figure in fixed:
             assert cfg[fixed[figure][0]] == fixed[figure][1]
             assert cfg.observation == "relative"
-        else:  # each job takes its method's (placeholder) best e and K
-            d_coach = compose("train", [f"+experiment={figure}", "method=d_coach"])
+        else:  # each job takes its own method's best e and K
+            other_best = ["best.d_coach.error_magnitude=1.0", "best.d_coach.buffer_size=3000"]
+            d_coach = compose("train", [f"+experiment={figure}", "method=d_coach", *other_best])
+            bd_coach = compose("train", [f"+experiment={figure}", "method=bd_coach", *other_best])
             assert (cfg.error_magnitude, cfg.buffer_size) == (0.1, 15000)
             assert (d_coach.error_magnitude, d_coach.buffer_size) == (1.0, 3000)
+            assert (bd_coach.error_magnitude, bd_coach.buffer_size) == (0.1, 15000)
 
 
 def test_joblib_launcher_runs_two_jobs(tmp_path):

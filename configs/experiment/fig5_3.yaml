@@ -6,22 +6,20 @@
 #   python recipes/train.py -m +experiment=fig5_3
 #   python recipes/plot.py multirun/fig5_3/<date> --out figures/fig5_3
 #
-# PLACEHOLDERS until fig5_1 and fig5_2 have been run here: the thesis does not print the chosen
-# (e, K), so `best` holds what its text says of Figures 5.1 and 5.2 (chapter 5.1):
-# * D-COACH: "a smaller error magnitude e leads to the worst success rate" and "the smaller
-#   buffer gets the highest success rate": e = 1, K = 3000.
-# * BD-COACH: "similar success rates ... independently of e" and "no clear relationship between
-#   K and success rate": the defaults e = 0.1, K = 15000 (100% on plate-slide here, docs/results.md).
-# Replace them with the best cells of the fig5_1 / fig5_2 runs, e.g. `best.d_coach.buffer_size=
-# 15000` on the command line. error_magnitude / buffer_size follow the job's method through
-# the interpolations below; setting them on the command line overrides both methods.
+# The best (e, K) per method, read from the fig5_1 / fig5_2 runs made here (5 seeds each,
+# docs/results.md): on plate-slide every cell of both methods ends at 100% and the mean success
+# over all evaluations lies within 0.95-0.99 for every cell, differences of one episode in a
+# hundred, so no cell is better than the defaults; both methods run at e = 0.1, K = 15000. The
+# thesis' text suggests e = 1, K = 3000 for D-COACH (`best.d_coach.error_magnitude=1.0
+# best.d_coach.buffer_size=3000` on the command line). error_magnitude / buffer_size follow the
+# job's method through the interpolations below; setting them on the command line overrides both.
 best:
   bd_coach:
     error_magnitude: 0.1
     buffer_size: 15000
   d_coach:
-    error_magnitude: 1.0
-    buffer_size: 3000
+    error_magnitude: 0.1
+    buffer_size: 15000
 error_magnitude: ${best.${method.name}.error_magnitude}
 buffer_size: ${best.${method.name}.buffer_size}
 total_steps: 75000
