@@ -164,6 +164,7 @@ def draw(curves, ylabel: str, xlabel: str, scale: float, path: Path, smooth: int
             hi = [min(100.0, m + s) for m, s in zip(mean, std)]
             ax.fill_between(xs, lo, hi, color=line.get_color(), alpha=0.15, linewidth=0)
         ax.set_title(task)
+        ax.set_ylim(-3, 103)  # both figures plot percentages: one scale for every panel
         ax.set_xlabel(xlabel)
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
