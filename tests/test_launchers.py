@@ -46,8 +46,8 @@ def multirun(sweep_dir: Path, *overrides: str, prefix: tuple[str, ...] = (), env
         *TINY,
         *overrides,
     ]
-    # A guard against a hung cluster, not a speed check: starting Ray and its two jobs takes
-    # about a minute on a quiet 2-core machine and passed 240 s on one busy with training jobs.
+    # A guard against a hung cluster, not a speed check: on a 2-core machine busy with two
+    # training jobs, starting Ray and its two jobs took longer than 240 s.
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
     output = proc.stdout + proc.stderr
     assert proc.returncode == 0, output[-4000:]
