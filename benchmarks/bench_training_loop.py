@@ -38,8 +38,8 @@ from torchrl_coach.experiment import build_run, make_collector
 CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")
 
 
-def bare_loop(task: str, seed: int) -> Iterator[None]:
-    """Meta-World's own env stepped with its scripted policy: one step per ``next``."""
+def raw_metaworld(task: str, seed: int):
+    """Meta-World's own env (a new goal per episode) and the task's scripted policy."""
     import metaworld.policies as policies
     from metaworld.env_dict import ALL_V3_ENVIRONMENTS_GOAL_OBSERVABLE
 
@@ -47,7 +47,12 @@ def bare_loop(task: str, seed: int) -> Iterator[None]:
     env = ALL_V3_ENVIRONMENTS_GOAL_OBSERVABLE[f"{name}-goal-observable"](seed=seed)
     env._freeze_rand_vec = False
     env.seeded_rand_vec = True
-    oracle = getattr(policies, policy_name)()
+    return env, getattr(policies, policy_name)()
+
+
+def bare_loop(task: str, seed: int) -> Iterator[None]:
+    """Meta-World's own env stepped with its scripted policy: one step per ``next``."""
+    env, oracle = raw_metaworld(task, seed)
     obs, _ = env.reset()
     while True:
         obs, _, _, truncated, info = env.step(oracle.get_action(obs))
@@ -60,17 +65,10 @@ def plain_loop(task: str, seed: int, steps: int) -> Iterator[None]:
     """Algorithm 4 by hand: no TorchRL, no TensorDict; one step per ``next``."""
     import math
 
-    import metaworld.policies as policies
-    from metaworld.env_dict import ALL_V3_ENVIRONMENTS_GOAL_OBSERVABLE
-
     from torchrl_coach.envs.metaworld import observation_from_state
     from torchrl_coach.models import make_human_model, make_policy
 
-    name, policy_name = METAWORLD_TASKS[task]
-    env = ALL_V3_ENVIRONMENTS_GOAL_OBSERVABLE[f"{name}-goal-observable"](seed=seed)
-    env._freeze_rand_vec = False
-    env.seeded_rand_vec = True
-    oracle = getattr(policies, policy_name)()
+    env, oracle = raw_metaworld(task, seed)
     torch.manual_seed(seed)
     policy, human_model = make_policy(6, 4).module, make_human_model(6, 4).module
     policy_opt = torch.optim.Adam(policy.parameters(), lr=1e-3, fused=True)
@@ -143,7 +141,7 @@ def measure(loops: dict[str, Iterator[None]], steps: int, chunk: int) -> dict[st
                 next(loop)
             spent[name] += time.perf_counter() - start
     for name, loop in loops.items():  # let the collectors finish and print their counts
-        if name not in ("bare", "plain"):  # the bare loop never ends
+        if name not in ("bare", "plain"):  # no collector: the bare loop never ends
             for _ in loop:
                 pass
     return {name: t / (steps // chunk * chunk) for name, t in spent.items()}

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import math
 from collections import defaultdict
 from dataclasses import dataclass
@@ -39,11 +40,15 @@ from omegaconf import OmegaConf  # noqa: E402
 
 from torchrl_coach.tracking import LOG_SUBDIR, read_scalars  # noqa: E402
 
+# One read per run and prefix: the success table, the corrections table and the final
+# table all read a run's "eval/" scalars (the returned tables are only read, never changed).
+scalars = functools.cache(read_scalars)
+
 STYLE = {"bd_coach": "-", "d_coach": ":"}
 LABEL = {"bd_coach": "BD-COACH", "d_coach": "D-COACH"}
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, order=True)
 class Group:
     task: str
     method: str
@@ -58,6 +63,7 @@ def find_runs(roots: list[Path]) -> list[Path]:
     return sorted(runs)
 
 
+@functools.cache  # each figure reads a run's config several times
 def run_config(run: Path):
     for folder in (run, *run.parents):
         if (folder / "config.yaml").is_file():
@@ -119,7 +125,7 @@ def aggregate(runs: list[Path], prefix: str, metric: str, x: str | None = None):
     """``{group: [(x, mean, std, n), ...]}`` over the runs of each group."""
     per_group: dict[Group, dict[float, list[float]]] = defaultdict(lambda: defaultdict(list))
     for run in runs:
-        table = read_scalars(run, prefix=prefix)
+        table = scalars(run, prefix=prefix)
         group = group_of(run)
         for step, row in table.items():
             if metric in row:
@@ -190,7 +196,7 @@ def per_seed_final(runs: list[Path], last: int = 5) -> dict[Group, list[dict[str
     """Per group, one entry per seed: its last evaluation and its mean over the last ``last``."""
     out: dict[Group, list[dict[str, float]]] = defaultdict(list)
     for run in runs:
-        table = read_scalars(run, prefix="eval/")
+        table = scalars(run, prefix="eval/")
         steps = sorted(s for s, row in table.items() if "success_rate" in row)
         if not steps:
             continue
@@ -219,7 +225,7 @@ FINAL_COLUMNS = [
 def write_final(runs: list[Path], path: Path) -> list[dict[str, str]]:
     """``<out>_final.csv``; returns its rows."""
     rows = []
-    for g, seeds in sorted(per_seed_final(runs).items(), key=lambda kv: group_key(kv[0])):
+    for g, seeds in sorted(per_seed_final(runs).items()):
         final_m, final_s = mean_std([s["final"] for s in seeds])
         last_m, last_s = mean_std([s["last"] for s in seeds])
         all_m, _ = mean_std([s["all"] for s in seeds])
@@ -245,10 +251,6 @@ def write_final(runs: list[Path], path: Path) -> list[dict[str, str]]:
         writer.writeheader()
         writer.writerows(rows)
     return rows
-
-
-def group_key(g: Group) -> tuple[str, str, str]:
-    return (g.task, g.method, g.condition)
 
 
 def markdown_table(rows: list[dict[str, str]]) -> str:
@@ -288,6 +290,8 @@ def main() -> None:
         help="feedback figure: trailing mean over this many episodes (1: none); CSVs stay raw",
     )
     args = parser.parse_args()
+    if args.smooth < 1:
+        parser.error(f"--smooth must be >= 1 episode, got {args.smooth}.")
     try:
         selects = [parse_select(text) for text in args.select]
     except ValueError as err:
@@ -310,8 +314,6 @@ def main() -> None:
     write_csv(success, args.out.with_name(args.out.name + "_success.csv"))
     corrections = aggregate(runs, "eval/", "cumulative_corrections")
     write_csv(corrections, args.out.with_name(args.out.name + "_corrections.csv"))
-    if args.smooth < 1:
-        parser.error(f"--smooth must be >= 1 episode, got {args.smooth}.")
     feedback = aggregate(runs, "episode/", "feedback_rate", x="index")
     smoothed = f" (mean of {args.smooth} episodes)" if args.smooth > 1 else ""
     draw(

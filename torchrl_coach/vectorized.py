@@ -773,12 +773,11 @@ def train_vectorized(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         # evaluation; the envs start new episodes, as a resumed single run does.
         try:
             done_steps, episode = restore_vectorized_state(run, run_dir)
+            if done_steps >= total:
+                raise ValueError(f"the run already holds {done_steps} >= total_steps steps.")
         except Exception:
             run.close()
             raise
-        if done_steps >= total:
-            run.close()
-            raise ValueError(f"the run already holds {done_steps} >= total_steps steps.")
     else:
         OmegaConf.save(cfg, run_dir / "config.yaml")
     resume_after = done_steps if cfg.get("resume") else None
