@@ -33,7 +33,7 @@ from hydra import compose, initialize_config_dir
 from torchrl._utils import timeit
 
 from torchrl_coach.envs.metaworld import METAWORLD_TASKS
-from torchrl_coach.experiment import build_run, make_collector
+from torchrl_coach.experiment import TrainingSteps, build_run
 
 CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")
 
@@ -114,37 +114,47 @@ def plain_loop(task: str, seed: int, steps: int) -> Iterator[None]:
         yield
 
 
-def training_loop(method: str, task_cfg: str, steps: int, seed: int) -> Iterator[None]:
-    """The recipe's loop (collector + teacher + updater): one step per ``next``."""
+def training_loop(
+    method: str, task_cfg: str, steps: int, seed: int, overlap: bool = False
+) -> Iterator[None]:
+    """The recipe's loop (collector or overlapped, teacher, updater): one step per ``next``."""
     with initialize_config_dir(config_dir=CONFIGS, version_base="1.3"):
         cfg = compose(
             "train",
             overrides=[f"method={method}", f"env={task_cfg}", f"seed={seed}", "progress=false"],
         )
     run = build_run(cfg)
-    collector = make_collector(run, steps)
-    for data in collector:
-        with timeit(f"{method}: updater.step"):
-            run.updater.step(data)
+    name = f"{method}{'_overlap' if overlap else ''}"
+    update = run.updater.step
+
+    def timed_update(transition):
+        with timeit(f"{name}: updater.step"):
+            return update(transition)
+
+    run.updater.step = timed_update
+    training = TrainingSteps(run, steps, overlap=overlap, cfg=cfg)
+    for _ in training:
         yield
-    collector.shutdown()
-    print(f"  [{method}] {run.updater.counts}, feedback rate {run.teacher.feedback_rate:.1%}")
+    training.shutdown()
+    print(f"  [{name}] {run.updater.counts}, feedback rate {run.teacher.feedback_rate:.1%}")
 
 
 def measure(loops: dict[str, Iterator[None]], steps: int, chunk: int) -> dict[str, float]:
     """Seconds per step of each loop, run in alternating chunks so that all see the same load."""
     spent = dict.fromkeys(loops, 0.0)
-    for _ in range(steps // chunk):
+    for loop in loops.values():  # set-up (configs, networks, env worker) is not timed
+        next(loop)
+    for _ in range((steps - 1) // chunk):
         for name, loop in loops.items():
             start = time.perf_counter()
             for _ in range(chunk):
                 next(loop)
             spent[name] += time.perf_counter() - start
     for name, loop in loops.items():  # let the collectors finish and print their counts
-        if name not in ("bare", "plain"):  # no collector: the bare loop never ends
+        if name not in ("bare", "plain"):  # these two never end
             for _ in loop:
                 pass
-    return {name: t / (steps // chunk * chunk) for name, t in spent.items()}
+    return {name: t / ((steps - 1) // chunk * chunk) for name, t in spent.items()}
 
 
 def main() -> None:
@@ -162,26 +172,33 @@ def main() -> None:
         "bare": bare_loop(args.task, args.seed),
         "bd_coach": training_loop("bd_coach", task_cfg, args.steps, args.seed),
         "d_coach": training_loop("d_coach", task_cfg, args.steps, args.seed),
+        "bd_coach_overlap": training_loop("bd_coach", task_cfg, args.steps, args.seed, True),
+        "d_coach_overlap": training_loop("d_coach", task_cfg, args.steps, args.seed, True),
         "plain": plain_loop(args.task, args.seed, args.steps),
     }
     timeit.erase()
     per_step = measure(loops, args.steps, args.chunk)
     mean_call = timeit.todict(percall=True)
-    for name in ("bd_coach", "d_coach"):
+    for name in ("bd_coach", "d_coach", "bd_coach_overlap", "d_coach_overlap"):
         update = mean_call[f"{name}: updater.step"]
         print(
             f"  [{name}] updater.step {1e3 * update:.3f} ms/step, "
-            f"collector (env, teacher, policy) {1e3 * (per_step[name] - update):.3f} ms/step"
+            f"rest of the step (env, teacher, policy; not hidden by the updates) "
+            f"{1e3 * (per_step[name] - update):.3f} ms/step"
         )
-    print(f"(1) bare Meta-World loop with oracle : {1 / per_step['bare']:8.1f} steps/s")
-    print(f"(2) BD-COACH training loop           : {1 / per_step['bd_coach']:8.1f} steps/s")
-    print(f"(3) D-COACH training loop            : {1 / per_step['d_coach']:8.1f} steps/s")
-    print(f"(4) Algorithm 4, plain PyTorch loop  : {1 / per_step['plain']:8.1f} steps/s")
-    print(
-        f"time per step (2)/(1) = {per_step['bd_coach'] / per_step['bare']:.2f}x   (target <= 5x)"
-    )
-    print(f"time per step (3)/(1) = {per_step['d_coach'] / per_step['bare']:.2f}x")
-    print(f"time per step (4)/(1) = {per_step['plain'] / per_step['bare']:.2f}x   (reference)")
+    rows = [
+        ("(1) bare Meta-World loop with oracle", "bare", ""),
+        ("(2) BD-COACH, collector loop", "bd_coach", "(target <= 5x)"),
+        ("(2o) BD-COACH, overlap=true", "bd_coach_overlap", "(target <= 5x)"),
+        ("(3) D-COACH, collector loop", "d_coach", ""),
+        ("(3o) D-COACH, overlap=true", "d_coach_overlap", ""),
+        ("(4) Algorithm 4, plain PyTorch loop", "plain", "(reference)"),
+    ]
+    for label, name, note in rows:
+        ratio = per_step[name] / per_step["bare"]
+        print(
+            f"{label:38s}: {1 / per_step[name]:8.1f} steps/s   time per step {ratio:5.2f}x {note}"
+        )
 
 
 if __name__ == "__main__":

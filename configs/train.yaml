@@ -29,6 +29,7 @@ total_steps: 75000           # 75000 steps of 0.0125 s: about 15 min of simulate
 eval_interval: 2500          # steps between evaluations
 eval_episodes: 5             # the thesis evaluates each policy five times
 num_threads: 1               # torch threads; small batches run fastest on one
+overlap: false               # true: the env steps in a 2nd process while this one updates (needs 2 free cores)
 progress: true               # tqdm progress bar
 checkpoint: true             # save the run state at every evaluation
 resume: null                 # a run folder to continue from its last checkpoint

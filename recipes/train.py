@@ -22,9 +22,9 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
 from torchrl_coach.experiment import (
+    TrainingSteps,
     build_run,
     evaluate,
-    make_collector,
     restore_run_state,
     save_models,
     save_run_state,
@@ -77,7 +77,11 @@ def main(cfg: DictConfig) -> dict:
     first_step, episode = counters["step"] + 1, counters["episode"]
     if first_step > int(cfg.total_steps):
         raise ValueError(f"the run already holds {counters['step']} >= total_steps steps.")
-    collector = make_collector(run, int(cfg.total_steps) - counters["step"])  # one step per batch
+    # A TorchRL collector of one step per batch, or (overlap=true) the env stepping in a
+    # second process while this one makes the updates; the steps and updates are the same.
+    steps = TrainingSteps(
+        run, int(cfg.total_steps) - counters["step"], overlap=cfg.overlap, cfg=cfg
+    )
     episode_steps, episode_corrections = 0, 0
     interval_steps, interval_corrections = 0, 0
     last_eval: dict = {"success_rate": float("nan")}
@@ -86,8 +90,7 @@ def main(cfg: DictConfig) -> dict:
         total=int(cfg.total_steps), initial=counters["step"], disable=not cfg.progress, unit="step"
     )
     try:
-        for step, data in enumerate(collector, start=first_step):
-            info = run.updater.step(data)
+        for step, (data, info) in enumerate(steps, start=first_step):
             corrected = int(info["corrected"])
             episode_steps += 1
             episode_corrections += corrected
@@ -140,7 +143,7 @@ def main(cfg: DictConfig) -> dict:
                 )
     finally:
         pbar.close()
-        collector.shutdown()
+        steps.shutdown()
         if video is not None:
             video.close()
         save_models(run, run_dir)

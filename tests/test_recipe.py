@@ -95,6 +95,8 @@ def test_wandb_offline_run(tmp_path):
         ("teacher.alpha=1.5", "teacher.alpha"),
         ("teacher.tau=-1", "teacher.tau"),
         ("observation=pixels", "observation"),
+        ("overlap=sometimes", "overlap='sometimes'"),
+        ("overlap=true num_seeds=2", "overlap=true steps one run's env"),
     ],
 )
 def test_bad_config_fails_before_training(tmp_path, override, message):
@@ -102,6 +104,31 @@ def test_bad_config_fails_before_training(tmp_path, override, message):
     assert proc.returncode != 0
     assert message in proc.stderr, proc.stderr[-2000:]
     assert not (tmp_path / "logs").exists()  # nothing was started
+
+
+def test_overlapped_steps_train_exactly_as_the_collector(tmp_path):
+    # The env stepping in a second process while the updates run must change nothing but
+    # the wall time: same feedback, corrections, losses, success and final networks.
+    runs = {}
+    for overlap in ("false", "true"):
+        run_dir = tmp_path / overlap
+        train(run_dir, f"overlap={overlap}", "total_steps=700", "eval_interval=350")
+        evals = read_scalars(run_dir, prefix="eval/")
+        episodes = read_scalars(run_dir, prefix="episode/")
+        models = torch.load(run_dir / "models.pt", weights_only=False)
+        runs[overlap] = evals, episodes, models
+    (evals_c, episodes_c, models_c), (evals_o, episodes_o, models_o) = runs["false"], runs["true"]
+    assert list(evals_c) == [350, 700] and list(episodes_c) == list(episodes_o)
+    assert episodes_c  # at least one episode ended, so a reset went through the worker
+    for step in evals_c:
+        row_c, row_o = dict(evals_c[step]), dict(evals_o[step])
+        row_c.pop("wall_time"), row_o.pop("wall_time")
+        assert row_c == row_o
+    assert episodes_c == episodes_o
+    params_c = models_c["payload"]["policy"]
+    params_o = models_o["payload"]["policy"]
+    assert params_c.keys() == params_o.keys()
+    assert all(torch.equal(params_c[k], params_o[k]) for k in params_c)
 
 
 def test_loading_a_malformed_checkpoint_is_refused(tmp_path):

@@ -9,12 +9,15 @@ and saving or restoring a run.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import torch
 from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule
 from torchrl.collectors import Collector
 from torchrl.data import TensorDictReplayBuffer
@@ -26,6 +29,7 @@ from torchrl_coach.checkpoint import load_checkpoint, save_checkpoint
 from torchrl_coach.envs import TASKS, make_env, make_oracle, task_family
 from torchrl_coach.envs.metaworld import OBSERVATIONS
 from torchrl_coach.models import make_human_model, make_policy
+from torchrl_coach.overlap import EnvWorker, overlapped_steps
 from torchrl_coach.teacher_transform import TeacherTransform
 from torchrl_coach.teachers import SimulatedTeacher, Teacher
 from torchrl_coach.updater import METHODS, CoachUpdater, check_method
@@ -84,6 +88,14 @@ def validate_config(cfg: DictConfig) -> None:
     for name in ("policy_lr", "human_model_lr"):
         if not float(cfg[name]) > 0:
             problems.append(f"{name}={cfg[name]}: must be > 0.")
+    overlap = cfg.get("overlap", False)
+    if not isinstance(overlap, bool):
+        problems.append(f"overlap={overlap!r}: must be true or false.")
+    elif overlap and cfg.get("num_seeds", 1) != 1:
+        problems.append(
+            "overlap=true steps one run's env in a second process; with num_seeds > 1 the "
+            "runs are stepped together in one process (set overlap=false)."
+        )
     if cfg.logger.backend not in LOGGERS:
         problems.append(f"logger={cfg.logger.backend!r}: choose one of {list(LOGGERS)}.")
     if problems:
@@ -105,7 +117,12 @@ def env_kwargs(cfg: DictConfig) -> dict[str, Any]:
 
 
 def make_base_env(cfg: DictConfig, seed: int, **extra: Any) -> EnvBase:
-    return make_env(cfg.env.name, seed=seed, **env_kwargs(cfg), **extra)
+    return base_env_factory(cfg, seed, **extra)()
+
+
+def base_env_factory(cfg: DictConfig, seed: int, **extra: Any) -> partial:
+    """A picklable maker of the run's env (plain values only, no config object)."""
+    return partial(make_env, str(cfg.env.name), seed=seed, **env_kwargs(cfg), **extra)
 
 
 def make_simulated_teacher(cfg: DictConfig, seed: int | list[int]) -> SimulatedTeacher:
@@ -207,6 +224,51 @@ def make_collector(run: Run, total_steps: int) -> Collector:
         split_trajs=False,
         trust_policy=True,
     )
+
+
+class TrainingSteps:
+    """The time steps of a training run, each with its updates made.
+
+    Iterating yields ``(transition, info)`` per step: the step's tensordict
+    (``s_t``, ``a_t``, and at ``"next"`` the feedback ``h_t`` and what the env
+    returned) and :meth:`CoachUpdater.step`'s answer. Two drivers make the same
+    steps and updates:
+
+    * ``overlap=False``: a TorchRL collector of one step per batch
+      (:func:`make_collector`), the updater called on each batch;
+    * ``overlap=True``: the env steps in a child process while the updates of
+      the same step run here (:mod:`torchrl_coach.overlap`); needs a second
+      free core to be faster.
+    """
+
+    def __init__(
+        self, run: Run, total_steps: int, *, overlap: bool = False, cfg: DictConfig | None = None
+    ) -> None:
+        self.worker: EnvWorker | None = None
+        self.collector: Collector | None = None
+        if overlap:
+            if cfg is None:
+                raise ValueError("overlap=True needs the run's config to make the env in a worker.")
+            base_env = run.env.base_env
+            self.worker = EnvWorker(
+                base_env_factory(cfg, int(cfg.seed)), base_env.fake_tensordict()
+            )
+            self._steps = overlapped_steps(
+                self.worker, run.policy, run.teacher, run.updater.step, total_steps
+            )
+        else:
+            self.collector = make_collector(run, total_steps)
+            self._steps = ((data, run.updater.step(data)) for data in self.collector)
+
+    def __iter__(self) -> Iterator[tuple[TensorDictBase, dict[str, Any]]]:
+        return iter(self._steps)
+
+    def shutdown(self) -> None:
+        if self.collector is not None:
+            self.collector.shutdown()
+        if self.worker is not None:
+            self._steps.close()
+            self.worker.close()
 
 
 @torch.no_grad()

@@ -167,6 +167,7 @@ class CoachUpdater:
         self.policy = policy
         self.human_model = human_model if self.method == "bd_coach" else None
         self.buffer = buffer
+        self._buffer_device = getattr(buffer.storage, "device", None)
         self.b = buffer_sampling_rate
         self.observation_key = observation_key
         self.action_key = action_key
@@ -251,7 +252,13 @@ class CoachUpdater:
         }
         # Whatever the batch shape of a one-step transition ([] or [1]), store a batch of 1.
         nb = transition.batch_dims
-        return TensorDict({k: v.reshape(1, *v.shape[nb:]) for k, v in values.items()}, [1])
+        # On the storage's device already: the buffer's extend then skips a cast (TensorDict.to)
+        # that costs about a third of the append.
+        return TensorDict(
+            {k: v.reshape(1, *v.shape[nb:]) for k, v in values.items()},
+            [1],
+            device=self._buffer_device,
+        )
 
     def _optimize(self, name: str, loss: torch.Tensor, optimizer: torch.optim.Optimizer) -> None:
         optimizer.zero_grad(set_to_none=True)

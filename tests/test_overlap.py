@@ -1,0 +1,68 @@
+"""The env worker of overlap=true: same steps as the env itself, clear errors when it fails."""
+
+import functools
+import os
+import signal
+
+import pytest
+import torch
+
+from torchrl_coach.envs import make_env
+from torchrl_coach.overlap import EnvWorker
+
+FACTORY = functools.partial(make_env, "plate-slide", seed=3, observation="relative")
+
+
+def _broken_factory():
+    raise OSError("no such simulator")
+
+
+@pytest.fixture(scope="module")
+def worker():
+    with EnvWorker(FACTORY, FACTORY().fake_tensordict()) as w:
+        yield w
+
+
+def test_worker_steps_like_the_env(worker):
+    env = FACTORY()
+    root, local = worker.reset(), env.reset()
+    assert torch.equal(root["state"], local["state"])
+    generator = torch.Generator().manual_seed(0)
+    dones = 0
+    for _ in range(520):  # past the 500-step limit: one reset inside the worker
+        action = torch.rand(4, generator=generator) * 2 - 1
+        worker.send_step(action)
+        step_next, root = worker.recv_step()
+        local["action"] = action
+        step, local = env.step_and_maybe_reset(local)
+        for key in ("observation", "state", "reward", "done", "success"):
+            assert torch.equal(step_next[key], step["next", key]), key
+        assert torch.equal(root["state"], local["state"])
+        dones += int(step_next["done"])
+    assert dones >= 1
+
+
+def test_a_refused_step_is_reported_and_the_worker_goes_on(worker):
+    worker.reset()
+    worker.send_step(torch.tensor([0.0, float("nan"), 0.0, 0.0]))
+    with pytest.raises(ValueError, match="not finite"):
+        worker.recv_step()
+    worker.send_step(torch.zeros(4))
+    step_next, _ = worker.recv_step()
+    assert step_next["observation"].isfinite().all()
+
+
+def test_a_failing_env_factory_is_reported():
+    with pytest.raises(RuntimeError, match="could not make its env(.|\n)*no such simulator"):
+        EnvWorker(_broken_factory, FACTORY().fake_tensordict())
+
+
+def test_a_dead_worker_is_reported_not_waited_for():
+    w = EnvWorker(FACTORY, FACTORY().fake_tensordict())
+    w.reset()
+    os.kill(w.process.pid, signal.SIGKILL)
+    w.process.join(10)
+    with pytest.raises(RuntimeError, match="died"):
+        w.send_step(torch.zeros(4))
+        w.recv_step()
+    w.close()

@@ -1,0 +1,246 @@
+"""The updates of step ``t`` on one core while the env computes step ``t`` on another.
+
+In Algorithms 3 and 4 the updates made at step ``t`` read only ``s_t``, ``a_t``
+and the teacher's ``h_t``; the environment's step ``t`` (which turns ``a_t``
+into ``s_{t+1}``) reads only ``a_t``. Neither waits for the other, and the
+policy that acts at ``t + 1`` needs both. So the two can run at the same time:
+
+1. ``a_t = pi(s_t)`` and ``h_t = teacher(s_t, a_t)`` in this process;
+2. ``a_t`` goes to the env, which steps (and resets at the end of an
+   episode) in a child process: :class:`EnvWorker`;
+3. meanwhile the updater makes the updates of step ``t``;
+4. ``s_{t+1}`` comes back, and step ``t + 1`` begins.
+
+The result is the same computation as the collector-driven loop of
+:func:`~torchrl_coach.experiment.make_collector` (same updates, same order,
+same random streams), bit for bit; only the wall time differs. It needs a
+second free core: on a machine whose cores are all busy (for instance a grid
+of several jobs per machine) the collector loop does as well.
+
+TorchRL's ``AsyncEnvPool`` has this send/receive interface, but with its
+queues a round trip to a one-env pool costs about 1.3 ms over a ~0.6 ms
+Meta-World step on this project's machine (shared-memory exchange; 12 ms
+with queues): more than the step itself, where overlapping can save at most
+one step's time. :class:`EnvWorker` exchanges the step through one
+shared-memory tensordict and a pipe, for tens of microseconds.
+"""
+
+from __future__ import annotations
+
+import traceback
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import torch
+import torch.multiprocessing as mp
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule
+from torchrl.envs import EnvBase
+
+from torchrl_coach.teachers import Teacher
+
+_STEP, _RESET, _CLOSE = b"s", b"r", b"c"
+_OK, _ERROR = b"k", b"e"
+
+
+def _serve(conn, env_factory: Callable[[], EnvBase], shared: TensorDictBase) -> None:
+    """The child process: steps its env when asked, through ``shared``."""
+    torch.set_num_threads(1)
+    try:
+        env = env_factory()
+    except Exception:  # the parent reports it; a bare crash would only say "EOF"
+        conn.send_bytes(_ERROR + traceback.format_exc().encode())
+        return
+    conn.send_bytes(_OK)
+    root = None
+    while True:
+        command = conn.recv_bytes()
+        try:
+            if command == _CLOSE:
+                env.close()
+                conn.send_bytes(_OK)
+                return
+            if command == _RESET:
+                root = env.reset()
+            else:
+                root.set("action", shared.get("action").clone())
+                step, root = env.step_and_maybe_reset(root)
+                shared.get("next").update_(step.get("next"))
+            shared.exclude("action", "next").update_(root)
+        except Exception as err:  # e.g. a non-finite action: the env refused the step
+            conn.send_bytes(_ERROR + f"{type(err).__name__}: {err}".encode())
+            continue
+        conn.send_bytes(_OK)
+
+
+def _copy(shared: TensorDictBase) -> TensorDict:
+    # Out of shared memory into ordinary tensors; building the dict directly costs a fifth
+    # of TensorDict.clone on a shared tensordict of this size (flat, ~7 entries).
+    return TensorDict(
+        {k: v.clone() for k, v in shared.items()}, shared.batch_size, device=shared.device
+    )
+
+
+class EnvWorker:
+    """An env in a child process, stepped with :meth:`send_step` / :meth:`recv_step`.
+
+    ``send_step`` hands the action over and returns at once; ``recv_step``
+    waits for the step (the env resets itself when an episode ends, as a
+    collector's ``step_and_maybe_reset`` does). Data goes through one
+    shared-memory tensordict shaped like ``template`` (an env's
+    ``fake_tensordict()``); commands through a pipe.
+
+    Args:
+        env_factory: makes the env in the child; must be picklable (the child
+            is spawned, not forked, so that no thread or rendering context of
+            this process is copied into it).
+        template: the layout of one step, with ``"action"`` and ``"next"``.
+        timeout: seconds to wait for the child to start.
+
+    Raises:
+        RuntimeError: the child died or failed to make its env.
+        ValueError: the env refused a step (e.g. a non-finite action); the
+            step was not taken and the worker stays usable.
+    """
+
+    def __init__(
+        self,
+        env_factory: Callable[[], EnvBase],
+        template: TensorDictBase,
+        *,
+        timeout: float = 120.0,
+    ) -> None:
+        self.shared = template.clone().zero_().share_memory_()
+        self._action = self.shared.get("action")
+        self._next = self.shared.get("next")
+        self._root = self.shared.exclude("action", "next")
+        ctx = mp.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        self.process = ctx.Process(
+            target=_serve, args=(child, env_factory, self.shared), daemon=True
+        )
+        self.process.start()
+        child.close()
+        self._closed = False
+        self._wait(timeout, "starting the env")
+
+    def _wait(self, timeout: float | None, what: str) -> None:
+        # poll in slices: a child that died never answers, and a step must not hang forever
+        waited = 0.0
+        while not self._conn.poll(1.0):
+            waited += 1.0
+            if not self.process.is_alive():
+                self._closed = True
+                raise RuntimeError(
+                    f"the env worker (pid {self.process.pid}) died while {what} "
+                    f"(exit code {self.process.exitcode})."
+                )
+            if timeout is not None and waited >= timeout:
+                raise RuntimeError(f"the env worker did not answer within {timeout} s ({what}).")
+        try:
+            answer = self._conn.recv_bytes()
+        except EOFError:
+            self._closed = True
+            raise RuntimeError(f"the env worker died while {what}.") from None
+        if answer[:1] == _ERROR:
+            message = answer[1:].decode()
+            if what == "starting the env":
+                self.close()
+                raise RuntimeError(f"the env worker could not make its env:\n{message}")
+            raise ValueError(message)
+
+    def _send(self, command: bytes, what: str) -> None:
+        try:
+            self._conn.send_bytes(command)
+        except (BrokenPipeError, ConnectionResetError):
+            self._closed = True
+            raise RuntimeError(
+                f"the env worker (pid {self.process.pid}) died before {what} "
+                f"(exit code {self.process.exitcode})."
+            ) from None
+
+    def reset(self) -> TensorDictBase:
+        """Resets the env; returns (a copy of) its first step."""
+        self._send(_RESET, "resetting")
+        self._wait(None, "resetting")
+        return _copy(self._root)
+
+    def send_step(self, action: torch.Tensor) -> None:
+        """Starts the env's step with ``action``; returns without waiting."""
+        self._action.copy_(action)
+        self._send(_STEP, "stepping")
+
+    def recv_step(self) -> tuple[TensorDictBase, TensorDictBase]:
+        """Waits for the step: ``(next, root)``, the step's ``"next"`` entries and
+        the tensordict the following step starts from (after a reset if it ended
+        an episode)."""
+        self._wait(None, "stepping")
+        return _copy(self._next), _copy(self._root)
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            if self.process.is_alive():
+                self._conn.send_bytes(_CLOSE)
+                if self._conn.poll(10.0):
+                    self._conn.recv_bytes()
+        except (BrokenPipeError, EOFError, OSError):
+            pass
+        self.process.join(timeout=10.0)
+        if self.process.is_alive():
+            self.process.terminate()
+        self._conn.close()
+
+    def __enter__(self) -> EnvWorker:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:
+            pass
+
+
+def overlapped_steps(
+    worker: EnvWorker,
+    policy: TensorDictModule,
+    teacher: Teacher,
+    on_step: Callable[[TensorDictBase], Any],
+    total_steps: int,
+    *,
+    feedback_key: str = "feedback",
+) -> Iterator[tuple[TensorDictBase, Any]]:
+    """``total_steps`` training steps with the env's step overlapping the updates.
+
+    At each step: the policy acts, the teacher judges ``(s_t, a_t)``, the env
+    starts its step, ``on_step(transition)`` makes the updates (the
+    transition holds ``s_t``, ``a_t`` and ``("next", feedback_key)`` = ``h_t``,
+    all an updater reads), then the env's step is collected. Yields
+    ``(transition, on_step's result)`` with the whole ``"next"`` filled in,
+    as the collector loop's transitions are.
+    """
+    root = worker.reset()
+    teacher.reset()  # as TeacherTransform does at every reset
+    for _ in range(int(total_steps)):
+        with torch.no_grad():
+            policy(root)
+        h = teacher(root)
+        worker.send_step(root.get("action"))
+        root.set(("next", feedback_key), h)
+        try:
+            info = on_step(root)
+        except BaseException:
+            worker.recv_step()  # leave the worker idle, not mid-step, for whoever closes it
+            raise
+        step_next, following = worker.recv_step()
+        transition = root
+        transition.get("next").update(step_next)
+        if bool(step_next.get("done").any()):
+            teacher.reset()
+        yield transition, info
+        root = following
