@@ -5,18 +5,22 @@ In one run, on the same task and seed, for the feedback-heavy first steps:
 1. the bare loop: Meta-World's own env stepped with its scripted policy, no
    TorchRL, no learning;
 2. the full BD-COACH training loop of ``recipes/train.py`` (collector, teacher
-   transform, corrections buffer, single and batch updates);
-3. the same with D-COACH;
+   transform, corrections buffer, single and batch updates), and (2o) the same
+   with ``overlap=true``: the env steps in a child process while the updates
+   of the step run (``torchrl_coach/overlap.py``);
+3. the same with D-COACH, (3) and (3o);
 4. for reference, Algorithm 4 written as a plain PyTorch loop with care and
    without TorchRL: Meta-World's env, the oracle teacher, the same networks and
    fused Adam, a preallocated tensor buffer. It does the same arithmetic as (2)
-   on the same schedule, so (4)/(1) is about the floor this target sits on: the
-   human model's updates alone cost more than a bare env step.
+   on the same schedule, so (4)/(1) is about the floor of a loop that makes the
+   updates and the env step one after the other: the human model's updates
+   alone cost more than a bare env step.
 
 The loops run in alternating chunks of steps, so that a machine shared
-with other work slows them alike. Prints steps/s of each, the ratios (2)/(1)
-and (3)/(1) in time per step, and how the time of (2) and (3) splits between
-the updates and the collector (torchrl's ``timeit``).
+with other work slows them alike; set-up (building the run, starting the env
+worker) is not timed. Prints steps/s of each, its time per step against (1),
+and how the time of (2), (2o), (3), (3o) splits between ``CoachUpdater.step``
+and the rest of the step (torchrl's ``timeit``).
 
     python benchmarks/bench_training_loop.py --steps 10000
 """

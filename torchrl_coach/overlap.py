@@ -43,6 +43,10 @@ _STEP, _RESET, _CLOSE = b"s", b"r", b"c"
 _OK, _ERROR = b"k", b"e"
 
 
+def _leaves(td: TensorDictBase) -> list[tuple[torch.Tensor, Any]]:
+    return [(td.get(key), key) for key in td.keys(include_nested=True, leaves_only=True)]
+
+
 def _serve(conn, env_factory: Callable[[], EnvBase], shared: TensorDictBase) -> None:
     """The child process: steps its env when asked, through ``shared``."""
     torch.set_num_threads(1)
@@ -52,6 +56,11 @@ def _serve(conn, env_factory: Callable[[], EnvBase], shared: TensorDictBase) -> 
         conn.send_bytes(_ERROR + traceback.format_exc().encode())
         return
     conn.send_bytes(_OK)
+    action = shared.get("action")
+    # (destination, key) pairs, flattened once: copying leaf by leaf skips TensorDict.update_'s
+    # per-call key checks, and the child's time is the step's when there is no update to hide it.
+    next_leaves = _leaves(shared.get("next"))
+    root_leaves = _leaves(shared.exclude("action", "next"))
     root = None
     while True:
         command = conn.recv_bytes()
@@ -63,10 +72,13 @@ def _serve(conn, env_factory: Callable[[], EnvBase], shared: TensorDictBase) -> 
             if command == _RESET:
                 root = env.reset()
             else:
-                root.set("action", shared.get("action").clone())
+                root.set("action", action.clone())
                 step, root = env.step_and_maybe_reset(root)
-                shared.get("next").update_(step.get("next"))
-            shared.exclude("action", "next").update_(root)
+                step_next = step.get("next")
+                for dst, key in next_leaves:
+                    dst.copy_(step_next.get(key))
+            for dst, key in root_leaves:
+                dst.copy_(root.get(key))
         except Exception as err:  # e.g. a non-finite action: the env refused the step
             conn.send_bytes(_ERROR + f"{type(err).__name__}: {err}".encode())
             continue
