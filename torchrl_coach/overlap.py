@@ -15,14 +15,14 @@ The result is the same computation as the collector-driven loop of
 :func:`~torchrl_coach.experiment.make_collector` (same updates, same order,
 same random streams), bit for bit; only the wall time differs. It needs a
 second free core: on a machine whose cores are all busy (for instance a grid
-of several jobs per machine) the collector loop does as well.
+of several jobs per machine) it only adds the cost of the exchange.
 
-TorchRL's ``AsyncEnvPool`` has this send/receive interface, but with its
-queues a round trip to a one-env pool costs about 1.3 ms over a ~0.6 ms
-Meta-World step on this project's machine (shared-memory exchange; 12 ms
-with queues): more than the step itself, where overlapping can save at most
-one step's time. :class:`EnvWorker` exchanges the step through one
-shared-memory tensordict and a pipe, for tens of microseconds.
+TorchRL's ``AsyncEnvPool`` has this send/receive interface, but on this
+project's machine a round trip to a one-env pool of this env took about 1.9 ms
+with its shared-memory exchange (12 ms with queues), where the step itself takes
+about 0.6 ms: more than overlapping could ever save. :class:`EnvWorker`
+exchanges the step through one shared-memory tensordict and a pipe; its round
+trip measured 0.8-0.95 ms for the same step.
 """
 
 from __future__ import annotations
