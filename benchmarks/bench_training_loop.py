@@ -136,7 +136,7 @@ def training_loop(
             return update(transition)
 
     run.updater.step = timed_update
-    training = TrainingSteps(run, steps, overlap=overlap, cfg=cfg)
+    training = TrainingSteps(run, steps, overlap=overlap)
     for _ in training:
         yield
     training.shutdown()

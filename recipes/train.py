@@ -79,9 +79,7 @@ def main(cfg: DictConfig) -> dict:
         raise ValueError(f"the run already holds {counters['step']} >= total_steps steps.")
     # A TorchRL collector of one step per batch, or (overlap=true) the env stepping in a
     # second process while this one makes the updates; the steps and updates are the same.
-    steps = TrainingSteps(
-        run, int(cfg.total_steps) - counters["step"], overlap=cfg.overlap, cfg=cfg
-    )
+    steps = TrainingSteps(run, int(cfg.total_steps) - counters["step"], overlap=cfg.overlap)
     episode_steps, episode_corrections = 0, 0
     interval_steps, interval_corrections = 0, 0
     last_eval: dict = {"success_rate": float("nan")}

@@ -147,6 +147,8 @@ class Run:
     buffer: TensorDictReplayBuffer
     updater: CoachUpdater
     meta: dict[str, Any]
+    #: makes another copy of ``env``'s base env (same task, seed, options); picklable
+    env_factory: partial | None = None
 
 
 def run_meta(cfg: DictConfig, observation_dim: int, action_dim: int) -> dict[str, Any]:
@@ -170,7 +172,8 @@ def build_run(
     torch.manual_seed(int(cfg.seed))
     if teacher is None:
         teacher = make_simulated_teacher(cfg, int(cfg.seed))
-    base_env = make_base_env(cfg, int(cfg.seed))
+    env_factory = base_env_factory(cfg, int(cfg.seed))
+    base_env = env_factory()
     env = TransformedEnv(base_env, TeacherTransform(teacher))
     eval_env = make_base_env(cfg, int(cfg.seed) + EVAL_SEED_OFFSET)
     observation_dim = env.observation_spec["observation"].shape[-1]
@@ -203,6 +206,7 @@ def build_run(
         buffer=buffer,
         updater=updater,
         meta=run_meta(cfg, observation_dim, action_dim),
+        env_factory=env_factory,
     )
 
 
@@ -241,18 +245,13 @@ class TrainingSteps:
       free core to be faster.
     """
 
-    def __init__(
-        self, run: Run, total_steps: int, *, overlap: bool = False, cfg: DictConfig | None = None
-    ) -> None:
+    def __init__(self, run: Run, total_steps: int, *, overlap: bool = False) -> None:
         self.worker: EnvWorker | None = None
         self.collector: Collector | None = None
         if overlap:
-            if cfg is None:
-                raise ValueError("overlap=True needs the run's config to make the env in a worker.")
-            base_env = run.env.base_env
-            self.worker = EnvWorker(
-                base_env_factory(cfg, int(cfg.seed)), base_env.fake_tensordict()
-            )
+            if run.env_factory is None:
+                raise ValueError("overlap=True needs run.env_factory to make the env in a worker.")
+            self.worker = EnvWorker(run.env_factory, run.env.base_env.fake_tensordict())
             self._steps = overlapped_steps(
                 self.worker, run.policy, run.teacher, run.updater.step, total_steps
             )

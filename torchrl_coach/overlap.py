@@ -17,16 +17,17 @@ same random streams), bit for bit; only the wall time differs. It needs a
 second free core: on a machine whose cores are all busy (for instance a grid
 of several jobs per machine) it only adds the cost of the exchange.
 
-TorchRL's ``AsyncEnvPool`` has this send/receive interface, but on this
-project's machine a round trip to a one-env pool of this env took about 1.9 ms
-with its shared-memory exchange (12 ms with queues), where the step itself takes
-about 0.6 ms: more than overlapping could ever save. :class:`EnvWorker`
-exchanges the step through one shared-memory tensordict and a pipe; its round
-trip measured 0.8-0.95 ms for the same step.
+TorchRL's ``AsyncEnvPool`` has this send/receive interface, but its round trip
+costs more than overlapping could save: with one env of this kind,
+``benchmarks/bench_env_worker.py`` measured 1.5-2.1 ms per step through the
+pool's shared-memory exchange, against 0.5-0.6 ms for the step itself and
+0.8-1.3 ms through :class:`EnvWorker`, which exchanges the step through one
+shared-memory tensordict and a pipe.
 """
 
 from __future__ import annotations
 
+import contextlib
 import traceback
 from collections.abc import Callable, Iterator
 from typing import Any
@@ -43,10 +44,6 @@ _STEP, _RESET, _CLOSE = b"s", b"r", b"c"
 _OK, _ERROR = b"k", b"e"
 
 
-def _leaves(td: TensorDictBase) -> list[tuple[torch.Tensor, Any]]:
-    return [(td.get(key), key) for key in td.keys(include_nested=True, leaves_only=True)]
-
-
 def _serve(conn, env_factory: Callable[[], EnvBase], shared: TensorDictBase) -> None:
     """The child process: steps its env when asked, through ``shared``."""
     torch.set_num_threads(1)
@@ -56,11 +53,8 @@ def _serve(conn, env_factory: Callable[[], EnvBase], shared: TensorDictBase) -> 
         conn.send_bytes(_ERROR + traceback.format_exc().encode())
         return
     conn.send_bytes(_OK)
-    action = shared.get("action")
-    # (destination, key) pairs, flattened once: copying leaf by leaf skips TensorDict.update_'s
-    # per-call key checks, and the child's time is the step's when there is no update to hide it.
-    next_leaves = _leaves(shared.get("next"))
-    root_leaves = _leaves(shared.exclude("action", "next"))
+    action, shared_next = shared.get("action"), shared.get("next")
+    shared_root = shared.exclude("action", "next")  # a view: writes land in shared memory
     root = None
     while True:
         command = conn.recv_bytes()
@@ -74,11 +68,8 @@ def _serve(conn, env_factory: Callable[[], EnvBase], shared: TensorDictBase) -> 
             else:
                 root.set("action", action.clone())
                 step, root = env.step_and_maybe_reset(root)
-                step_next = step.get("next")
-                for dst, key in next_leaves:
-                    dst.copy_(step_next.get(key))
-            for dst, key in root_leaves:
-                dst.copy_(root.get(key))
+                shared_next.update_(step.get("next"))
+            shared_root.update_(root)
         except Exception as err:  # e.g. a non-finite action: the env refused the step
             conn.send_bytes(_ERROR + f"{type(err).__name__}: {err}".encode())
             continue
@@ -86,8 +77,8 @@ def _serve(conn, env_factory: Callable[[], EnvBase], shared: TensorDictBase) -> 
 
 
 def _copy(shared: TensorDictBase) -> TensorDict:
-    # Out of shared memory into ordinary tensors; building the dict directly costs a fifth
-    # of TensorDict.clone on a shared tensordict of this size (flat, ~7 entries).
+    # Out of shared memory into ordinary tensors. Built directly: TensorDict.clone of a
+    # shared tensordict took several times longer for these ~7 flat entries.
     return TensorDict(
         {k: v.clone() for k, v in shared.items()}, shared.batch_size, device=shared.device
     )
@@ -134,7 +125,11 @@ class EnvWorker:
         self.process.start()
         child.close()
         self._closed = False
-        self._wait(timeout, "starting the env")
+        try:
+            self._wait(timeout, "starting the env")
+        except ValueError as err:  # the child sent the factory's traceback
+            self.close()
+            raise RuntimeError(f"the env worker could not make its env:\n{err}") from None
 
     def _wait(self, timeout: float | None, what: str) -> None:
         # poll in slices: a child that died never answers, and a step must not hang forever
@@ -155,11 +150,7 @@ class EnvWorker:
             self._closed = True
             raise RuntimeError(f"the env worker died while {what}.") from None
         if answer[:1] == _ERROR:
-            message = answer[1:].decode()
-            if what == "starting the env":
-                self.close()
-                raise RuntimeError(f"the env worker could not make its env:\n{message}")
-            raise ValueError(message)
+            raise ValueError(answer[1:].decode())
 
     def _send(self, command: bytes, what: str) -> None:
         try:
@@ -247,12 +238,14 @@ def overlapped_steps(
         try:
             info = on_step(root)
         except BaseException:
-            worker.recv_step()  # leave the worker idle, not mid-step, for whoever closes it
+            # leave the worker idle, not mid-step, for whoever closes it; the error to report
+            # is the update's, not one the step may raise as well
+            with contextlib.suppress(Exception):
+                worker.recv_step()
             raise
         step_next, following = worker.recv_step()
-        transition = root
-        transition.get("next").update(step_next)
+        root.get("next").update(step_next)
         if bool(step_next.get("done").any()):
             teacher.reset()
-        yield transition, info
+        yield root, info
         root = following

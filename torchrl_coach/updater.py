@@ -253,7 +253,7 @@ class CoachUpdater:
         # Whatever the batch shape of a one-step transition ([] or [1]), store a batch of 1.
         nb = transition.batch_dims
         # On the storage's device already: the buffer's extend then skips a cast (TensorDict.to)
-        # that costs about a third of the append.
+        # on every append.
         return TensorDict(
             {k: v.reshape(1, *v.shape[nb:]) for k, v in values.items()},
             [1],

@@ -1,0 +1,81 @@
+"""What it costs to step the env in another process, as ``overlap=true`` does.
+
+In one run, on plate-slide with a fixed action, milliseconds per step of:
+
+1. the env itself (``step_and_maybe_reset`` in this process);
+2. :class:`~torchrl_coach.overlap.EnvWorker`: send the action, wait for the step;
+3. TorchRL's ``AsyncEnvPool`` with one env (multiprocessing backend,
+   shared-memory exchange): ``async_step_and_maybe_reset_send`` then ``_recv``.
+
+A round trip above (1) is the exchange's cost; where it exceeds (1) twice over,
+overlapping the step with the updates cannot pay for itself.
+
+    python benchmarks/bench_env_worker.py --steps 2000
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from functools import partial
+
+import torch
+from torchrl.envs import AsyncEnvPool
+
+from torchrl_coach.envs import make_env
+from torchrl_coach.overlap import EnvWorker
+
+
+def per_step(step, steps: int) -> float:
+    step()  # warm-up
+    start = time.perf_counter()
+    for _ in range(steps):
+        step()
+    return 1e3 * (time.perf_counter() - start) / steps
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--steps", type=int, default=2000)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    factory = partial(make_env, "plate-slide", seed=0, observation="relative")
+    action = torch.zeros(4)
+
+    env = factory()
+    state = {"td": env.reset()}
+
+    def direct() -> None:
+        state["td"]["action"] = action
+        _, state["td"] = env.step_and_maybe_reset(state["td"])
+
+    with EnvWorker(factory, env.fake_tensordict()) as worker:
+        worker.reset()
+
+        def worker_step() -> None:
+            worker.send_step(action)
+            worker.recv_step()
+
+        worker_ms = per_step(worker_step, args.steps)
+
+    pool = AsyncEnvPool([factory], backend="multiprocessing", exchange="shm")
+    pool_state = {"td": pool.reset()}
+
+    def pool_step() -> None:
+        pool_state["td"]["action"] = action[None]
+        pool.async_step_and_maybe_reset_send(pool_state["td"])
+        _, pool_state["td"] = pool.async_step_and_maybe_reset_recv()
+
+    pool_ms = per_step(pool_step, args.steps)
+    pool.shutdown()
+    direct_ms = per_step(direct, args.steps)
+    print(f"{args.steps} steps of plate-slide, zero action")
+    print(f"(1) env in this process          : {direct_ms:.3f} ms/step")
+    print(
+        f"(2) EnvWorker round trip         : {worker_ms:.3f} ms/step ({worker_ms / direct_ms:.2f}x)"
+    )
+    print(f"(3) AsyncEnvPool (shm) round trip: {pool_ms:.3f} ms/step ({pool_ms / direct_ms:.2f}x)")
+
+
+if __name__ == "__main__":
+    main()
