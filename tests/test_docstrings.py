@@ -6,6 +6,7 @@ import importlib
 import pytest
 
 MODULES = [
+    "torchrl_coach.adam_step",
     "torchrl_coach.buffer",
     "torchrl_coach.corrective_loss",
     "torchrl_coach.human_model_loss",

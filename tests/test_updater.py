@@ -157,3 +157,64 @@ def test_state_dict_round_trip():
     with pytest.raises(ValueError, match="method"):
         c, _ = make("d_coach")
         c.load_state_dict(a.state_dict())
+
+
+class _TorchAdam:
+    """torch.optim's own zero_grad/step, in place of FusedAdamStep."""
+
+    def __init__(self, optimizer):
+        self.optimizer = optimizer
+
+    def zero_grad(self):
+        self.optimizer.zero_grad(set_to_none=True)
+
+    def step(self):
+        self.optimizer.step()
+
+
+def _run_updates(method, tensor_path):
+    updater, _ = make(method, b=3, batch_size=2)
+    if not tensor_path:
+        # every update through the loss modules' forward and torch.optim's step
+        updater._fast = False
+        updater._adam_steps = {k: _TorchAdam(a.optimizer) for k, a in updater._adam_steps.items()}
+    assert updater._fast == tensor_path
+    torch.manual_seed(1)
+    steps = [transition(h) for h in SEQUENCE * 4]
+    torch.manual_seed(2)  # the buffer's sampling draws
+    infos = [updater.step(td) for td in steps]
+    return updater, infos
+
+
+@pytest.mark.parametrize("method", ["d_coach", "bd_coach"])
+def test_hot_path_equals_the_losses_and_torch_adam_bit_for_bit(method):
+    fast, fast_infos = _run_updates(method, True)
+    slow, slow_infos = _run_updates(method, False)
+    assert fast_infos == slow_infos and fast.counts == slow.counts
+    assert fast.counts["policy_batch"] > 0
+    for a, b in [(fast.policy, slow.policy), (fast.human_model, slow.human_model)]:
+        if a is None:
+            continue
+        for (name, v), w in zip(a.state_dict().items(), b.state_dict().values()):
+            assert torch.equal(v, w), name
+    for a, b in [(fast.policy_optimizer, slow.policy_optimizer)]:
+        for sa, sb in zip(a.state_dict()["state"].values(), b.state_dict()["state"].values()):
+            assert all(torch.equal(sa[k], sb[k]) for k in ("step", "exp_avg", "exp_avg_sq"))
+    assert fast.pop_losses() == slow.pop_losses()
+
+
+def test_modules_other_than_plain_tensordict_modules_take_the_losses_path():
+    from tensordict.nn import TensorDictSequential
+
+    torch.manual_seed(0)
+    policy = TensorDictSequential(make_policy(5, 3))
+    updater = CoachUpdater(
+        "d_coach",
+        policy=policy,
+        buffer=make_correction_buffer(100, batch_size=2),
+        error_magnitude=0.1,
+    )
+    assert not updater._fast
+    for h in SEQUENCE:
+        updater.step(transition(h))
+    assert updater.counts["single"] == 5 and updater.counts["policy_batch"] > 0

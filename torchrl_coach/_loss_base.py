@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 
+import torch
 from tensordict.nn import TensorDictModule
 from torchrl.objectives.common import LossModule
 
@@ -41,3 +42,8 @@ class CoachLossBase(LossModule):
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass  # no value estimator in these losses
+
+
+def half_mean_squared_error(predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """``0.5 * mean((predicted - target)^2)``: the form of both COACH losses."""
+    return 0.5 * (predicted - target).pow(2).mean()

@@ -10,7 +10,7 @@ from tensordict.nn import TensorDictModule, dispatch
 from tensordict.utils import NestedKey
 from torchrl.data import TensorSpec
 
-from torchrl_coach._loss_base import CoachLossBase
+from torchrl_coach._loss_base import CoachLossBase, half_mean_squared_error
 
 
 def corrective_target(
@@ -163,5 +163,5 @@ class CorrectivePolicyLoss(CoachLossBase):
         with self._params("actor_network"):
             predicted = self.actor_network(inputs).get(self.tensor_keys.action)
         target = self.target(tensordict, predicted)
-        loss = 0.5 * (predicted - target).pow(2).mean()
+        loss = half_mean_squared_error(predicted, target)
         return TensorDict({"loss_policy": loss}, batch_size=[])

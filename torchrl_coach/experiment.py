@@ -251,7 +251,11 @@ class TrainingSteps:
         if overlap:
             if run.env_factory is None:
                 raise ValueError("overlap=True needs run.env_factory to make the env in a worker.")
-            self.worker = EnvWorker(run.env_factory, run.env.base_env.fake_tensordict())
+            # a simulated teacher's oracle runs in the worker, beside the env it reads
+            oracle = run.teacher.oracle if isinstance(run.teacher, SimulatedTeacher) else None
+            self.worker = EnvWorker(
+                run.env_factory, run.env.base_env.fake_tensordict(), oracle=oracle
+            )
             self._steps = overlapped_steps(
                 self.worker, run.policy, run.teacher, run.updater.step, total_steps
             )

@@ -9,7 +9,7 @@ from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModule, dispatch
 from tensordict.utils import NestedKey
 
-from torchrl_coach._loss_base import CoachLossBase
+from torchrl_coach._loss_base import CoachLossBase, half_mean_squared_error
 
 
 class HumanModelLoss(CoachLossBase):
@@ -89,4 +89,4 @@ class HumanModelLoss(CoachLossBase):
 
 def human_model_loss(predicted: torch.Tensor, feedback: torch.Tensor) -> torch.Tensor:
     """``0.5 * mean((H(s, a) - h)^2)``."""
-    return 0.5 * (predicted - feedback).pow(2).mean()
+    return half_mean_squared_error(predicted, feedback)

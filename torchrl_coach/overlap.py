@@ -11,6 +11,11 @@ policy that acts at ``t + 1`` needs both. So the two can run at the same time:
 3. meanwhile the updater makes the updates of step ``t``;
 4. ``s_{t+1}`` comes back, and step ``t + 1`` begins.
 
+A simulated teacher's oracle reads only the state, so the worker can also
+compute the oracle's action for ``s_{t+1}`` while the updates run, leaving
+this process only the comparison with ``a_{t+1}`` (the oracles here are
+stateless, so where they run changes nothing).
+
 The result is the same computation as the collector-driven loop of
 :func:`~torchrl_coach.experiment.make_collector` (same updates, same order,
 same random streams), bit for bit; only the wall time differs. It needs a
@@ -38,13 +43,21 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from torchrl.envs import EnvBase
 
-from torchrl_coach.teachers import Teacher
+from torchrl_coach.teachers import Oracle, SimulatedTeacher, Teacher
+
+#: where the worker writes its oracle's action for the state it returns
+EXPERT_ACTION_KEY = "expert_action"
 
 _STEP, _RESET, _CLOSE = b"s", b"r", b"c"
 _OK, _ERROR = b"k", b"e"
 
 
-def _serve(conn, env_factory: Callable[[], EnvBase], shared: TensorDictBase) -> None:
+def _serve(
+    conn,
+    env_factory: Callable[[], EnvBase],
+    shared: TensorDictBase,
+    oracle: Oracle | None,
+) -> None:
     """The child process: steps its env when asked, through ``shared``."""
     torch.set_num_threads(1)
     try:
@@ -69,6 +82,8 @@ def _serve(conn, env_factory: Callable[[], EnvBase], shared: TensorDictBase) -> 
                 root.set("action", action.clone())
                 step, root = env.step_and_maybe_reset(root)
                 shared_next.update_(step.get("next"))
+            if oracle is not None:
+                root.set(EXPERT_ACTION_KEY, oracle.action(root))
             shared_root.update_(root)
         except Exception as err:  # e.g. a non-finite action: the env refused the step
             conn.send_bytes(_ERROR + f"{type(err).__name__}: {err}".encode())
@@ -98,6 +113,9 @@ class EnvWorker:
             is spawned, not forked, so that no thread or rendering context of
             this process is copied into it).
         template: the layout of one step, with ``"action"`` and ``"next"``.
+        oracle: a stateless oracle (picklable) whose action for each state
+            the worker returns is computed in the child and written at
+            :data:`EXPERT_ACTION_KEY` of that state.
         timeout: seconds to wait for the child to start.
 
     Raises:
@@ -111,16 +129,21 @@ class EnvWorker:
         env_factory: Callable[[], EnvBase],
         template: TensorDictBase,
         *,
+        oracle: Oracle | None = None,
         timeout: float = 120.0,
     ) -> None:
-        self.shared = template.clone().zero_().share_memory_()
+        template = template.clone()
+        self.computes_oracle = oracle is not None
+        if oracle is not None:
+            template.set(EXPERT_ACTION_KEY, torch.zeros_like(template.get("action")))
+        self.shared = template.zero_().share_memory_()
         self._action = self.shared.get("action")
         self._next = self.shared.get("next")
         self._root = self.shared.exclude("action", "next")
         ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe()
         self.process = ctx.Process(
-            target=_serve, args=(child, env_factory, self.shared), daemon=True
+            target=_serve, args=(child, env_factory, self.shared, oracle), daemon=True
         )
         self.process.start()
         child.close()
@@ -209,6 +232,13 @@ class EnvWorker:
             pass
 
 
+class _WorkerOracle(Oracle):
+    """The oracle's action as the env worker computed it for this state."""
+
+    def action(self, tensordict: TensorDictBase) -> torch.Tensor:
+        return tensordict.get(EXPERT_ACTION_KEY)
+
+
 def overlapped_steps(
     worker: EnvWorker,
     policy: TensorDictModule,
@@ -226,13 +256,35 @@ def overlapped_steps(
     all an updater reads), then the env's step is collected. Yields
     ``(transition, on_step's result)`` with the whole ``"next"`` filled in,
     as the collector loop's transitions are.
+
+    Where the worker computes the oracle's actions, a
+    :class:`~torchrl_coach.teachers.SimulatedTeacher` reads them instead of
+    asking its own oracle, for the duration of the loop.
     """
+    oracle = None
+    if worker.computes_oracle:
+        if not isinstance(teacher, SimulatedTeacher):
+            raise ValueError(
+                f"the worker computes an oracle's actions, but the teacher is a "
+                f"{type(teacher).__name__}, not a SimulatedTeacher that would read them."
+            )
+        oracle, teacher.oracle = teacher.oracle, _WorkerOracle()
+    try:
+        yield from _overlapped_steps(worker, policy, teacher, on_step, total_steps, feedback_key)
+    finally:
+        if oracle is not None:
+            teacher.oracle = oracle
+
+
+def _overlapped_steps(worker, policy, teacher, on_step, total_steps, feedback_key):
     root = worker.reset()
     teacher.reset()  # as TeacherTransform does at every reset
     for _ in range(int(total_steps)):
         with torch.no_grad():
             policy(root)
         h = teacher(root)
+        if worker.computes_oracle:  # read; the collector's transitions do not have it
+            del root[EXPERT_ACTION_KEY]
         worker.send_step(root.get("action"))
         root.set(("next", feedback_key), h)
         try:

@@ -16,9 +16,13 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
+from torch import nn
 from torchrl.data import TensorDictReplayBuffer, TensorSpec
 
-from torchrl_coach.corrective_loss import CorrectivePolicyLoss
+from torchrl_coach._loss_base import half_mean_squared_error
+from torchrl_coach.adam_step import FusedAdamStep
+from torchrl_coach.buffer import CORRECTION_KEYS
+from torchrl_coach.corrective_loss import CorrectivePolicyLoss, corrective_target
 from torchrl_coach.human_model_loss import HumanModelLoss
 
 METHODS = ("d_coach", "bd_coach")
@@ -94,6 +98,16 @@ def _adam(params, lr: float) -> torch.optim.Adam:
     # 4x cheaper on CPU than the default for-each implementation; at batch 20
     # the optimizer step otherwise costs more than the forward and backward.
     return torch.optim.Adam(params, lr=lr, fused=True)
+
+
+def _tensor_module(module: TensorDictModule | None, in_keys: list[str]) -> nn.Module | None:
+    """The network inside ``module`` if it is a plain ``TensorDictModule`` reading
+    exactly ``in_keys`` (in this order) and writing one entry; else ``None``."""
+    if type(module) is not TensorDictModule or len(module.out_keys) != 1:
+        return None
+    if list(module.in_keys) != list(in_keys):
+        return None
+    return module.module
 
 
 class CoachUpdater:
@@ -194,6 +208,28 @@ class CoachUpdater:
             self.policy_batch_loss = self.policy_loss
             self.human_model_optimizer = None
 
+        # The hot path. Where the networks are plain TensorDictModules reading the
+        # entries the buffer holds, the updates call the networks inside them on
+        # tensors: each loss call through its tensordict interface (select, key
+        # look-ups, an output tensordict) costs about as much again as a small
+        # network's forward. The arithmetic is the losses' own (corrective_target,
+        # human_model_loss) and the result is the same bit for bit (tested).
+        # Other modules (e.g. a TensorDictSequential) go through the losses.
+        self._policy_net = _tensor_module(policy, ["observation"])
+        self._human_model_net = None
+        if self.human_model is not None:
+            self._human_model_net = _tensor_module(self.human_model, ["observation", "action"])
+        self._fast = self._policy_net is not None and (
+            self.human_model is None or self._human_model_net is not None
+        )
+
+        # The optimizers' steps without torch.optim's per-call bookkeeping (same kernel).
+        self._adam_steps = {
+            id(opt): FusedAdamStep(opt)
+            for opt in (self.policy_optimizer, self.human_model_optimizer)
+            if opt is not None
+        }
+
         self.t = 0
         self.counts = {"single": 0, "human_model": 0, "policy_batch": 0, "corrections": 0}
         self._loss_sums: dict[str, torch.Tensor] = {}
@@ -224,7 +260,8 @@ class CoachUpdater:
         if plan.batch_before_append:
             self._batch_update()
         if plan.append:
-            self.buffer.extend(correction)
+            # add, not extend: one entry, without extend's batch bookkeeping
+            self.buffer.add(correction)
         if plan.batch_update:
             self._batch_update()
         return {
@@ -240,7 +277,7 @@ class CoachUpdater:
 
     # --- the updates -------------------------------------------------------------------
     def _correction(self, transition: TensorDictBase) -> TensorDictBase | None:
-        """``(s_t, a_t, h_t)`` as a batch of one, or ``None`` where ``h_t = 0``."""
+        """``(s_t, a_t, h_t)`` as one buffer entry, or ``None`` where ``h_t = 0``."""
         h = transition.get(self.feedback_key)
         if not bool(h.any()):
             return None
@@ -250,20 +287,21 @@ class CoachUpdater:
             "action": transition.get(self.action_key),
             "feedback": h,
         }
-        # Whatever the batch shape of a one-step transition ([] or [1]), store a batch of 1.
+        # Whatever the batch shape of a one-step transition ([] or [1]), store one entry.
         nb = transition.batch_dims
-        # On the storage's device already: the buffer's extend then skips a cast (TensorDict.to)
+        # On the storage's device already: the buffer's add then skips a cast (TensorDict.to)
         # on every append.
         return TensorDict(
-            {k: v.reshape(1, *v.shape[nb:]) for k, v in values.items()},
-            [1],
+            {k: v.reshape(v.shape[nb:]) for k, v in values.items()},
+            [],
             device=self._buffer_device,
         )
 
     def _optimize(self, name: str, loss: torch.Tensor, optimizer: torch.optim.Optimizer) -> None:
-        optimizer.zero_grad(set_to_none=True)
+        adam = self._adam_steps[id(optimizer)]
+        adam.zero_grad()
         loss.backward()
-        optimizer.step()
+        adam.step()
         loss = loss.detach()
         if name in self._loss_sums:
             self._loss_sums[name] += loss
@@ -272,23 +310,49 @@ class CoachUpdater:
             self._loss_sums[name] = loss.clone()
             self._loss_counts[name] = 1
 
+    def _target(self, action: torch.Tensor, feedback: torch.Tensor) -> torch.Tensor:
+        loss = self.policy_loss
+        return corrective_target(
+            action, feedback, loss.error_magnitude, loss.action_low, loss.action_high
+        )
+
     def _single_update(self, correction: TensorDictBase) -> None:
-        loss = self.policy_loss(correction)["loss_policy"]
+        if self._fast:
+            # the entry as a batch of one, as the loss's tensordict path sees it
+            obs, action, h = (correction.get(k).unsqueeze(0) for k in CORRECTION_KEYS)
+            loss = half_mean_squared_error(self._policy_net(obs), self._target(action, h))
+        else:
+            loss = self.policy_loss(correction.unsqueeze(0))["loss_policy"]
         self._optimize("loss_single_update", loss, self.policy_optimizer)
         self.counts["single"] += 1
 
     def _batch_update(self) -> None:
         batch = self.buffer.sample()
         if self.human_model is None:  # D-COACH: regress onto the stored clip(a + e h)
-            loss = self.policy_loss(batch)["loss_policy"]
+            if self._fast:
+                obs, action, h = (batch.get(k) for k in CORRECTION_KEYS)
+                loss = half_mean_squared_error(self._policy_net(obs), self._target(action, h))
+            else:
+                loss = self.policy_loss(batch)["loss_policy"]
             self._optimize("loss_batch_update", loss, self.policy_optimizer)
             self.counts["policy_batch"] += 1
             return
-        loss = self.human_model_loss(batch)["loss_human_model"]
+        if self._fast:
+            obs, action, h = (batch.get(k) for k in CORRECTION_KEYS)
+            loss = half_mean_squared_error(self._human_model_net(obs, action), h)
+        else:
+            loss = self.human_model_loss(batch)["loss_human_model"]
         self._optimize("loss_human_model", loss, self.human_model_optimizer)
         self.counts["human_model"] += 1
         # The same replayed states, labelled by the freshly updated human model.
-        loss = self.policy_batch_loss(batch.select(self.observation_key))["loss_policy"]
+        if self._fast:
+            predicted = self._policy_net(obs)
+            with torch.no_grad():  # the human model is only read here, never trained
+                action = predicted.detach()
+                target = self._target(action, self._human_model_net(obs, action))
+            loss = half_mean_squared_error(predicted, target)
+        else:
+            loss = self.policy_batch_loss(batch.select(self.observation_key))["loss_policy"]
         self._optimize("loss_batch_update", loss, self.policy_optimizer)
         self.counts["policy_batch"] += 1
 
@@ -324,5 +388,7 @@ class CoachUpdater:
         if self.human_model is not None:
             self.human_model.load_state_dict(state["human_model"])
             self.human_model_optimizer.load_state_dict(state["human_model_optimizer"])
+        for adam in self._adam_steps.values():  # the optimizers' state tensors are new
+            adam.reset()
         self.t = int(state["t"])
         self.counts = dict(state["counts"])
