@@ -29,13 +29,13 @@ def make(method, b=3, batch_size=2):
         buffer_sampling_rate=b,
     )
     sampled_at = []
-    sample = updater.buffer.sample
+    sample = updater._sample  # every mini-batch is drawn here
 
-    def recording_sample(*args, **kwargs):
+    def recording_sample():
         sampled_at.append(len(updater.buffer))
-        return sample(*args, **kwargs)
+        return sample()
 
-    updater.buffer.sample = recording_sample
+    updater._sample = recording_sample
     return updater, sampled_at
 
 
@@ -177,6 +177,7 @@ def _run_updates(method, tensor_path):
     if not tensor_path:
         # every update through the loss modules' forward and torch.optim's step
         updater._fast = False
+        updater._direct_sample = False
         updater._adam_steps = {k: _TorchAdam(a.optimizer) for k, a in updater._adam_steps.items()}
     assert updater._fast == tensor_path
     torch.manual_seed(1)
@@ -187,7 +188,7 @@ def _run_updates(method, tensor_path):
 
 
 @pytest.mark.parametrize("method", ["d_coach", "bd_coach"])
-def test_hot_path_equals_the_losses_and_torch_adam_bit_for_bit(method):
+def test_hot_path_equals_the_losses_buffer_sample_and_torch_adam_bit_for_bit(method):
     fast, fast_infos = _run_updates(method, True)
     slow, slow_infos = _run_updates(method, False)
     assert fast_infos == slow_infos and fast.counts == slow.counts

@@ -17,7 +17,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 from torch import nn
-from torchrl.data import TensorDictReplayBuffer, TensorSpec
+from torchrl.data import RandomSampler, TensorDictReplayBuffer, TensorSpec
 
 from torchrl_coach._loss_base import half_mean_squared_error
 from torchrl_coach.adam_step import FusedAdamStep
@@ -223,6 +223,14 @@ class CoachUpdater:
             self.human_model is None or self._human_model_net is not None
         )
 
+        # A uniform mini-batch straight from the buffer's sampler and storage: the same
+        # draw and entries as buffer.sample(), without the per-call bookkeeping of a
+        # general buffer (locks, prefetch, transforms, sample info). Only for the plain
+        # buffer of make_correction_buffer: uniform sampler, no transforms.
+        self._direct_sample = type(buffer.sampler) is RandomSampler and not len(
+            getattr(buffer, "_transform", ())
+        )
+
         # The optimizers' steps without torch.optim's per-call bookkeeping (same kernel).
         self._adam_steps = {
             id(opt): FusedAdamStep(opt)
@@ -326,8 +334,16 @@ class CoachUpdater:
         self._optimize("loss_single_update", loss, self.policy_optimizer)
         self.counts["single"] += 1
 
+    def _sample(self) -> TensorDictBase:
+        if not self._direct_sample:
+            return self.buffer.sample()
+        # read at each call: the buffer makes its storage when first written to
+        storage = self.buffer.storage
+        index, _ = self.buffer.sampler.sample(storage, self.buffer.batch_size)
+        return storage.get(index)
+
     def _batch_update(self) -> None:
-        batch = self.buffer.sample()
+        batch = self._sample()
         if self.human_model is None:  # D-COACH: regress onto the stored clip(a + e h)
             if self._fast:
                 obs, action, h = (batch.get(k) for k in CORRECTION_KEYS)
