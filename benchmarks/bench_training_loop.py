@@ -148,12 +148,18 @@ def measure(loops: dict[str, Iterator[None]], steps: int, chunk: int) -> dict[st
     spent = dict.fromkeys(loops, 0.0)
     for loop in loops.values():  # set-up (configs, networks, env worker) is not timed
         next(loop)
+    # Each loop draws its mini-batches from torch's global generator; one state per loop,
+    # swapped in for its turn, gives every loop the draws it would make if it ran alone,
+    # so that loops of the same method make the same updates.
+    rng = dict.fromkeys(loops, torch.get_rng_state())
     for _ in range((steps - 1) // chunk):
         for name, loop in loops.items():
+            torch.set_rng_state(rng[name])
             start = time.perf_counter()
             for _ in range(chunk):
                 next(loop)
             spent[name] += time.perf_counter() - start
+            rng[name] = torch.get_rng_state()
     for name, loop in loops.items():  # let the collectors finish and print their counts
         if name not in ("bare", "plain"):  # these two never end
             for _ in loop:

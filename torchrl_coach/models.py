@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from tensordict.nn import TensorDictModule
+from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.modules import MLP
 
@@ -56,3 +57,19 @@ def make_human_model(
     )
     # torchrl's MLP concatenates its inputs (state, action) along the last dim.
     return TensorDictModule(mlp, [observation_key, action_key], [predicted_feedback_key])
+
+
+def plain_network(
+    module: TensorDictModule | None, in_keys: Sequence[NestedKey]
+) -> nn.Module | None:
+    """The network inside ``module`` where it is a plain ``TensorDictModule`` reading
+    exactly ``in_keys`` (in this order) and writing one entry; else ``None``.
+
+    Such a network can be called on the tensors themselves, which hot loops do to
+    skip the tensordict plumbing of each call (key look-ups, an output tensordict).
+    """
+    if type(module) is not TensorDictModule or len(module.out_keys) != 1:
+        return None
+    if list(module.in_keys) != list(in_keys):
+        return None
+    return module.module

@@ -43,6 +43,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from torchrl.envs import EnvBase
 
+from torchrl_coach.models import plain_network
 from torchrl_coach.teachers import Oracle, SimulatedTeacher, Teacher
 
 #: where the worker writes its oracle's action for the state it returns
@@ -277,11 +278,16 @@ def overlapped_steps(
 
 
 def _overlapped_steps(worker, policy, teacher, on_step, total_steps, feedback_key):
+    # the policy's network on the observation tensor where it is a plain TensorDictModule
+    network = plain_network(policy, ["observation"])
     root = worker.reset()
     teacher.reset()  # as TeacherTransform does at every reset
     for _ in range(int(total_steps)):
         with torch.no_grad():
-            policy(root)
+            if network is None:
+                policy(root)
+            else:
+                root.set(policy.out_keys[0], network(root.get("observation")))
         h = teacher(root)
         if worker.computes_oracle:  # read; the collector's transitions do not have it
             del root[EXPERT_ACTION_KEY]

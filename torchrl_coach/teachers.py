@@ -76,7 +76,10 @@ class Teacher(abc.ABC):
             )
         n = max(1, tensordict.numel())
         self.steps_seen += n
-        self.corrected_steps += int((h != 0).reshape(n, -1).any(-1).sum())
+        if not tensordict.batch_dims:  # one step: one op instead of four
+            self.corrected_steps += int(bool(h.any()))
+        else:
+            self.corrected_steps += int((h != 0).reshape(n, -1).any(-1).sum())
         return h
 
     def reset(self, mask: torch.Tensor | None = None) -> None:  # noqa: B027 - optional hook
@@ -183,6 +186,9 @@ class SimulatedTeacher(Teacher):
         diff = expert - agent
         give = self._draw(tensordict.batch_size) < self.probability()
         self.t += 1
+        if not tensordict.batch_dims and not bool(give):
+            # one step without feedback (most steps late in training): the same zeros as below
+            return torch.zeros_like(diff)
         keep = (diff.abs() > self.epsilon) & give.unsqueeze(-1)
         return torch.where(keep, torch.sign(diff), torch.zeros_like(diff))
 

@@ -16,7 +16,6 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
-from torch import nn
 from torchrl.data import RandomSampler, TensorDictReplayBuffer, TensorSpec
 
 from torchrl_coach._loss_base import half_mean_squared_error
@@ -24,6 +23,7 @@ from torchrl_coach.adam_step import FusedAdamStep
 from torchrl_coach.buffer import CORRECTION_KEYS
 from torchrl_coach.corrective_loss import CorrectivePolicyLoss, corrective_target
 from torchrl_coach.human_model_loss import HumanModelLoss
+from torchrl_coach.models import plain_network
 
 METHODS = ("d_coach", "bd_coach")
 Method = Literal["d_coach", "bd_coach"]
@@ -98,16 +98,6 @@ def _adam(params, lr: float) -> torch.optim.Adam:
     # 4x cheaper on CPU than the default for-each implementation; at batch 20
     # the optimizer step otherwise costs more than the forward and backward.
     return torch.optim.Adam(params, lr=lr, fused=True)
-
-
-def _tensor_module(module: TensorDictModule | None, in_keys: list[str]) -> nn.Module | None:
-    """The network inside ``module`` if it is a plain ``TensorDictModule`` reading
-    exactly ``in_keys`` (in this order) and writing one entry; else ``None``."""
-    if type(module) is not TensorDictModule or len(module.out_keys) != 1:
-        return None
-    if list(module.in_keys) != list(in_keys):
-        return None
-    return module.module
 
 
 class CoachUpdater:
@@ -215,10 +205,10 @@ class CoachUpdater:
         # network's forward. The arithmetic is the losses' own (corrective_target,
         # human_model_loss) and the result is the same bit for bit (tested).
         # Other modules (e.g. a TensorDictSequential) go through the losses.
-        self._policy_net = _tensor_module(policy, ["observation"])
+        self._policy_net = plain_network(policy, ["observation"])
         self._human_model_net = None
         if self.human_model is not None:
-            self._human_model_net = _tensor_module(self.human_model, ["observation", "action"])
+            self._human_model_net = plain_network(self.human_model, ["observation", "action"])
         self._fast = self._policy_net is not None and (
             self.human_model is None or self._human_model_net is not None
         )
