@@ -177,7 +177,7 @@ def _run_updates(method, tensor_path):
     if not tensor_path:
         # every update through the loss modules' forward and torch.optim's step
         updater._fast = False
-        updater._direct_sample = False
+        updater._plain_buffer = False
         updater._adam_steps = {k: _TorchAdam(a.optimizer) for k, a in updater._adam_steps.items()}
     assert updater._fast == tensor_path
     torch.manual_seed(1)
@@ -201,6 +201,9 @@ def test_hot_path_equals_the_losses_buffer_sample_and_torch_adam_bit_for_bit(met
     for a, b in [(fast.policy_optimizer, slow.policy_optimizer)]:
         for sa, sb in zip(a.state_dict()["state"].values(), b.state_dict()["state"].values()):
             assert all(torch.equal(sa[k], sb[k]) for k in ("step", "exp_avg", "exp_avg_sq"))
+    assert len(fast.buffer) == len(slow.buffer) == fast.counts["corrections"]
+    for key in ("observation", "action", "feedback"):
+        assert torch.equal(fast.buffer[:][key], slow.buffer[:][key])
     assert fast.pop_losses() == slow.pop_losses()
 
 

@@ -213,11 +213,13 @@ class CoachUpdater:
             self.human_model is None or self._human_model_net is not None
         )
 
-        # A uniform mini-batch straight from the buffer's sampler and storage: the same
-        # draw and entries as buffer.sample(), without the per-call bookkeeping of a
-        # general buffer (locks, prefetch, transforms, sample info). Only for the plain
-        # buffer of make_correction_buffer: uniform sampler, no transforms.
-        self._direct_sample = type(buffer.sampler) is RandomSampler and not len(
+        # Corrections written by the buffer's writer, and mini-batches drawn by its sampler
+        # from its storage: the same writes, draws and entries as buffer.add() and
+        # buffer.sample(), without the per-call bookkeeping of a general buffer (transforms,
+        # locks, prefetch, priorities, the index written into each entry), which costs
+        # more than the write or the draw here. Only for a buffer like
+        # make_correction_buffer's: uniform sampler, no transforms.
+        self._plain_buffer = type(buffer.sampler) is RandomSampler and not len(
             getattr(buffer, "_transform", ())
         )
 
@@ -258,8 +260,7 @@ class CoachUpdater:
         if plan.batch_before_append:
             self._batch_update()
         if plan.append:
-            # add, not extend: one entry, without extend's batch bookkeeping
-            self.buffer.add(correction)
+            self._append(correction)
         if plan.batch_update:
             self._batch_update()
         return {
@@ -324,8 +325,15 @@ class CoachUpdater:
         self._optimize("loss_single_update", loss, self.policy_optimizer)
         self.counts["single"] += 1
 
+    def _append(self, correction: TensorDictBase) -> None:
+        # the buffer's own add until its storage exists (its first add makes it)
+        if self._plain_buffer and len(self.buffer):
+            self.buffer.writer.add(correction)
+        else:
+            self.buffer.add(correction)
+
     def _sample(self) -> TensorDictBase:
-        if not self._direct_sample:
+        if not self._plain_buffer:
             return self.buffer.sample()
         # read at each call: the buffer makes its storage when first written to
         storage = self.buffer.storage
