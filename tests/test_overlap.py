@@ -66,3 +66,16 @@ def test_a_dead_worker_is_reported_not_waited_for():
         w.send_step(torch.zeros(4))
         w.recv_step()
     w.close()
+
+
+def test_a_steps_views_stay_valid_while_the_following_step_is_computed(worker):
+    # overlapped_steps reads s_{t+1} (the root recv_step returned) while the worker
+    # computes step t + 1: that step must be written elsewhere.
+    worker.reset()
+    worker.send_step(torch.full((4,), 0.5))
+    step_next, root = worker.recv_step()
+    kept_next, kept_root = step_next.clone(), root.clone()
+    worker.send_step(torch.full((4,), -0.5))
+    following_next, _ = worker.recv_step()
+    assert (step_next == kept_next).all() and (root == kept_root).all()
+    assert not torch.equal(following_next["state"], kept_next["state"])

@@ -56,10 +56,10 @@ _OK, _ERROR = b"k", b"e"
 def _serve(
     conn,
     env_factory: Callable[[], EnvBase],
-    shared: TensorDictBase,
+    slots: list[TensorDictBase],
     oracle: Oracle | None,
 ) -> None:
-    """The child process: steps its env when asked, through ``shared``."""
+    """The child process: steps its env when asked, through the shared ``slots``."""
     torch.set_num_threads(1)
     try:
         env = env_factory()
@@ -67,16 +67,18 @@ def _serve(
         conn.send_bytes(_ERROR + traceback.format_exc().encode())
         return
     conn.send_bytes(_OK)
-    action, shared_next = shared.get("action"), shared.get("next")
-    shared_root = shared.exclude("action", "next")  # a view: writes land in shared memory
+    # views: writes land in shared memory
+    views = [(s.get("action"), s.get("next"), s.exclude("action", "next")) for s in slots]
     root = None
     while True:
-        command = conn.recv_bytes()
+        message = conn.recv_bytes()
+        command, slot = message[:1], message[1:2]
         try:
             if command == _CLOSE:
                 env.close()
                 conn.send_bytes(_OK)
                 return
+            action, shared_next, shared_root = views[slot[0]]
             if command == _RESET:
                 root = env.reset()
             else:
@@ -105,9 +107,15 @@ class EnvWorker:
 
     ``send_step`` hands the action over and returns at once; ``recv_step``
     waits for the step (the env resets itself when an episode ends, as a
-    collector's ``step_and_maybe_reset`` does). Data goes through one
-    shared-memory tensordict shaped like ``template`` (an env's
-    ``fake_tensordict()``); commands through a pipe.
+    collector's ``step_and_maybe_reset`` does). Data goes through two
+    shared-memory tensordicts shaped like ``template`` (an env's
+    ``fake_tensordict()``), used in turn; commands through a pipe.
+
+    ``recv_step`` returns views of shared memory, not copies: the worker
+    writes the next step into the other tensordict, so a step's data stays
+    valid while the following step is computed and is overwritten by the one
+    after (as a collector with ``return_same_td=True`` overwrites its batch).
+    Clone what must be kept longer.
 
     Args:
         env_factory: makes the env in the child; must be picklable (the child
@@ -137,14 +145,12 @@ class EnvWorker:
         self.computes_oracle = oracle is not None
         if oracle is not None:
             template.set(EXPERT_ACTION_KEY, torch.zeros_like(template.get("action")))
-        self.shared = template.zero_().share_memory_()
-        self._action = self.shared.get("action")
-        self._next = self.shared.get("next")
-        self._root = self.shared.exclude("action", "next")
+        self.slots = [template.zero_().share_memory_(), template.clone().share_memory_()]
+        self._slot = 0  # where the next step is written
         ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe()
         self.process = ctx.Process(
-            target=_serve, args=(child, env_factory, self.shared, oracle), daemon=True
+            target=_serve, args=(child, env_factory, self.slots, oracle), daemon=True
         )
         self.process.start()
         child.close()
@@ -188,21 +194,23 @@ class EnvWorker:
 
     def reset(self) -> TensorDictBase:
         """Resets the env; returns (a copy of) its first step."""
-        self._send(_RESET, "resetting")
+        self._send(_RESET + bytes([self._slot]), "resetting")
         self._wait(None, "resetting")
-        return _copy(self._root)
+        return _copy(self.slots[self._slot].exclude("action", "next"))
 
     def send_step(self, action: torch.Tensor) -> None:
         """Starts the env's step with ``action``; returns without waiting."""
-        self._action.copy_(action)
-        self._send(_STEP, "stepping")
+        self.slots[self._slot].get("action").copy_(action)
+        self._send(_STEP + bytes([self._slot]), "stepping")
 
     def recv_step(self) -> tuple[TensorDictBase, TensorDictBase]:
         """Waits for the step: ``(next, root)``, the step's ``"next"`` entries and
         the tensordict the following step starts from (after a reset if it ended
-        an episode)."""
+        an episode); views of shared memory, valid until the step after next."""
         self._wait(None, "stepping")
-        return _copy(self._next), _copy(self._root)
+        slot = self.slots[self._slot]
+        self._slot = 1 - self._slot
+        return slot.get("next").exclude(), slot.exclude("action", "next")
 
     def close(self) -> None:
         if self._closed:
