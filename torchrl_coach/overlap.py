@@ -5,10 +5,11 @@ and the teacher's ``h_t``; the environment's step ``t`` (which turns ``a_t``
 into ``s_{t+1}``) reads only ``a_t``. Neither waits for the other, and the
 policy that acts at ``t + 1`` needs both. So the two can run at the same time:
 
-1. ``a_t = pi(s_t)`` and ``h_t = teacher(s_t, a_t)`` in this process;
+1. ``a_t = pi(s_t)`` in this process;
 2. ``a_t`` goes to the env, which steps (and resets at the end of an
    episode) in a child process: :class:`EnvWorker`;
-3. meanwhile the updater makes the updates of step ``t``;
+3. meanwhile the teacher judges ``(s_t, a_t)`` and the updater makes the
+   updates of step ``t``;
 4. ``s_{t+1}`` comes back, and step ``t + 1`` begins.
 
 A simulated teacher's oracle reads only the state, so the worker can also
@@ -26,8 +27,8 @@ TorchRL's ``AsyncEnvPool`` has this send/receive interface, but its round trip
 costs more than overlapping could save: with one env of this kind,
 ``benchmarks/bench_env_worker.py`` measured 1.5-2.1 ms per step through the
 pool's shared-memory exchange, against 0.5-0.6 ms for the step itself and
-0.8-1.3 ms through :class:`EnvWorker`, which exchanges the step through one
-shared-memory tensordict and a pipe.
+0.8-1.3 ms through :class:`EnvWorker`, which exchanges the step through two
+shared-memory tensordicts (used in turn) and a pipe.
 """
 
 from __future__ import annotations
@@ -296,16 +297,18 @@ def _overlapped_steps(worker, policy, teacher, on_step, total_steps, feedback_ke
                 policy(root)
             else:
                 root.set(policy.out_keys[0], network(root.get("observation")))
-        h = teacher(root)
-        if worker.computes_oracle:  # read; the collector's transitions do not have it
-            del root[EXPERT_ACTION_KEY]
+        # The env's step needs only a_t: it starts first, and the teacher judges
+        # (s_t, a_t) while it runs (the worker writes the step beside s_t, not over it).
         worker.send_step(root.get("action"))
-        root.set(("next", feedback_key), h)
         try:
+            h = teacher(root)
+            if worker.computes_oracle:  # read; the collector's transitions do not have it
+                del root[EXPERT_ACTION_KEY]
+            root.set(("next", feedback_key), h)
             info = on_step(root)
         except BaseException:
             # leave the worker idle, not mid-step, for whoever closes it; the error to report
-            # is the update's, not one the step may raise as well
+            # is the teacher's or the update's, not one the step may raise as well
             with contextlib.suppress(Exception):
                 worker.recv_step()
             raise
