@@ -148,6 +148,12 @@ class EnvWorker:
             template.set(EXPERT_ACTION_KEY, torch.zeros_like(template.get("action")))
         self.slots = [template.zero_().share_memory_(), template.clone().share_memory_()]
         self._slot = 0  # where the next step is written
+        # each slot's entries, gathered once: a step is handed over in new tensordicts of
+        # these tensors (cheaper than exclude(), which copies the structure with checks)
+        self._entries = [
+            (dict(s.get("next").items()), dict(s.exclude("action", "next").items()))
+            for s in self.slots
+        ]
         ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe()
         self.process = ctx.Process(
@@ -209,9 +215,14 @@ class EnvWorker:
         the tensordict the following step starts from (after a reset if it ended
         an episode); views of shared memory, valid until the step after next."""
         self._wait(None, "stepping")
+        next_entries, root_entries = self._entries[self._slot]
         slot = self.slots[self._slot]
         self._slot = 1 - self._slot
-        return slot.get("next").exclude(), slot.exclude("action", "next")
+        shape, device = slot.batch_size, slot.device
+        return (
+            TensorDict(dict(next_entries), batch_size=shape, device=device),
+            TensorDict(dict(root_entries), batch_size=shape, device=device),
+        )
 
     def close(self) -> None:
         if self._closed:
