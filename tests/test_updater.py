@@ -222,3 +222,28 @@ def test_modules_other_than_plain_tensordict_modules_take_the_losses_path():
     for h in SEQUENCE:
         updater.step(transition(h))
     assert updater.counts["single"] == 5 and updater.counts["policy_batch"] > 0
+
+
+def test_a_buffer_with_a_transform_or_another_sampler_is_used_through_its_own_calls():
+    from torchrl.data import LazyTensorStorage, SamplerWithoutReplacement, TensorDictReplayBuffer
+    from torchrl.envs.transforms import Transform
+
+    def updater_with(buffer):
+        return CoachUpdater("d_coach", policy=make_policy(5, 3), buffer=buffer, error_magnitude=0.1)
+
+    assert updater_with(make_correction_buffer(100, batch_size=2))._plain_buffer
+    with_transform = make_correction_buffer(100, batch_size=2)
+    with_transform.append_transform(Transform())  # an identity, but a transform
+    updater = updater_with(with_transform)
+    assert not updater._plain_buffer
+    for h in SEQUENCE:
+        updater.step(transition(h))
+    assert updater.counts["policy_batch"] > 0 and len(with_transform) == 5
+    without_replacement = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(100), sampler=SamplerWithoutReplacement(), batch_size=2
+    )
+    updater = updater_with(without_replacement)
+    assert not updater._plain_buffer
+    for h in SEQUENCE:
+        updater.step(transition(h))
+    assert updater.counts["policy_batch"] > 0 and len(without_replacement) == 5

@@ -203,7 +203,7 @@ class CoachUpdater:
         # tensors: each loss call through its tensordict interface (select, key
         # look-ups, an output tensordict) costs about as much again as a small
         # network's forward. The arithmetic is the losses' own (corrective_target,
-        # human_model_loss) and the result is the same bit for bit (tested).
+        # half_mean_squared_error) and the result is the same bit for bit (tested).
         # Other modules (e.g. a TensorDictSequential) go through the losses.
         self._policy_net = plain_network(policy, ["observation"])
         self._human_model_net = None
@@ -219,8 +219,9 @@ class CoachUpdater:
         # locks, prefetch, priorities, the index written into each entry), which costs
         # more than the write or the draw here. Only for a buffer like
         # make_correction_buffer's: uniform sampler, no transforms.
-        self._plain_buffer = type(buffer.sampler) is RandomSampler and not len(
-            getattr(buffer, "_transform", ())
+        transform = getattr(buffer, "_transform", None)
+        self._plain_buffer = type(buffer.sampler) is RandomSampler and not (
+            transform is not None and len(transform)
         )
 
         # The optimizers' steps without torch.optim's per-call bookkeeping (same kernel).
