@@ -13,7 +13,9 @@ Both make the same updates bit for bit (``tests/test_updater.py``); the script
 checks that the two end with equal policies, and prints the time per step
 of each and their ratio. Without the env between updates the caches stay
 warmer than in a training loop, so the absolute numbers are lower than
-``bench_training_loop.py``'s.
+``bench_training_loop.py``'s. Then it times, one call at a time, the pieces the
+hot path replaces: Adam's step on each network, and the buffer's add and
+sample against its writer's add and its sampler with its storage.
 
     python benchmarks/bench_updater.py --steps 3000
 """
@@ -27,7 +29,9 @@ from pathlib import Path
 import torch
 from hydra import compose, initialize_config_dir
 
-from torchrl_coach.experiment import TrainingSteps, build_run
+from torchrl_coach.adam_step import FusedAdamStep
+from torchrl_coach.experiment import Run, TrainingSteps, build_run
+from torchrl_coach.models import make_human_model, make_policy
 from torchrl_coach.updater import CoachUpdater
 
 CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")
@@ -46,13 +50,17 @@ class _TorchAdam:
         self.optimizer.step()
 
 
-def make_updater(method: str, seed: int, general: bool) -> CoachUpdater:
+def make_run(method: str, seed: int) -> Run:
     with initialize_config_dir(config_dir=CONFIGS, version_base="1.3"):
         cfg = compose(
             "train",
             overrides=[f"method={method}", "env=plate_slide", f"seed={seed}", "progress=false"],
         )
-    updater = build_run(cfg).updater
+    return build_run(cfg)
+
+
+def make_updater(method: str, seed: int, general: bool) -> CoachUpdater:
+    updater = make_run(method, seed).updater
     if general:
         updater._fast = False
         updater._plain_buffer = False
@@ -62,16 +70,53 @@ def make_updater(method: str, seed: int, general: bool) -> CoachUpdater:
 
 def record(method: str, seed: int, steps: int) -> list:
     """The transitions of a training's first ``steps`` steps (collector loop)."""
-    with initialize_config_dir(config_dir=CONFIGS, version_base="1.3"):
-        cfg = compose(
-            "train",
-            overrides=[f"method={method}", "env=plate_slide", f"seed={seed}", "progress=false"],
-        )
-    run = build_run(cfg)
+    run = make_run(method, seed)
     training = TrainingSteps(run, steps)
     transitions = [data.clone() for data, _ in training]
     training.shutdown()
     return transitions
+
+
+def _per_call(calls: dict, repeats: int = 2000, rounds: int = 5) -> dict[str, float]:
+    """Microseconds per call of each function, timed in alternating rounds."""
+    spent = dict.fromkeys(calls, 0.0)
+    for _ in range(rounds):
+        for name, call in calls.items():
+            begin = time.perf_counter()
+            for _ in range(repeats):
+                call()
+            spent[name] += time.perf_counter() - begin
+    return {name: 1e6 * t / (repeats * rounds) for name, t in spent.items()}
+
+
+def pieces(buffer) -> None:
+    """The pieces the hot path replaces, one call each, with warm caches."""
+    calls = {}
+    for name, network, inputs in [
+        ("policy", make_policy(6, 4).module, torch.randn(1, 6)),
+        ("human model", make_human_model(6, 4).module, torch.randn(20, 10)),
+    ]:
+        optimizer = torch.optim.Adam(network.parameters(), lr=1e-3, fused=True)
+        network(inputs).pow(2).mean().backward()  # the gradients stay in place
+        adam = FusedAdamStep(optimizer)
+        adam.step()
+        calls[f"{name}: torch.optim.Adam(fused=True).step"] = optimizer.step
+        calls[f"{name}: FusedAdamStep.step"] = adam.step
+    entry = buffer[0]
+    timed = _per_call(
+        {
+            **calls,
+            "buffer.add": lambda: buffer.add(entry),
+            "buffer.writer.add": lambda: buffer.writer.add(entry),
+            "buffer.sample": buffer.sample,
+            "sampler + storage.get": lambda: buffer.storage.get(
+                buffer.sampler.sample(buffer.storage, buffer.batch_size)[0]
+            ),
+        }
+    )
+    print("  one call each (a buffer of the run's corrections), us:")
+    for name, us in timed.items():
+        print(f"    {name:47s} {us:8.1f}")
 
 
 def main() -> None:
@@ -109,6 +154,7 @@ def main() -> None:
     for name, seconds in spent.items():
         print(f"  {name:13s}: {1e3 * seconds / len(transitions):.3f} ms/step")
     print(f"  hot / general: {spent['hot path'] / spent['general path']:.2f}")
+    pieces(general.buffer)
 
 
 if __name__ == "__main__":

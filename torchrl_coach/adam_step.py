@@ -1,9 +1,10 @@
 """The step of a fused ``torch.optim.Adam`` without its per-call bookkeeping.
 
-At the sizes of the thesis' networks, ``Adam(fused=True).step()`` spends
-more time in Python (gathering its tensor lists, grouping them by device and
-dtype, profiler hooks) than in its kernel, and D-COACH / BD-COACH make two or
-three such steps at most time steps. :class:`FusedAdamStep` gathers the lists
+``Adam(fused=True).step()`` spends some 60-75 us per call in Python (gathering
+its tensor lists, grouping them by device and dtype, profiler hooks) whatever
+the network's size: more than the kernel itself for the thesis' policy, about
+half the kernel's time for its human model (``benchmarks/bench_updater.py``), and
+D-COACH / BD-COACH make two or three such steps at most time steps. :class:`FusedAdamStep` gathers the lists
 once and calls the same kernel, ``torch._fused_adam_``, the way
 ``torch.optim.adam._fused_adam`` does. Nothing of Adam's arithmetic is
 rewritten: the optimizer keeps its state, its ``state_dict`` and its

@@ -216,8 +216,9 @@ class CoachUpdater:
         # Corrections written by the buffer's writer, and mini-batches drawn by its sampler
         # from its storage: the same writes, draws and entries as buffer.add() and
         # buffer.sample(), without the per-call bookkeeping of a general buffer (transforms,
-        # locks, prefetch, priorities, the index written into each entry), which costs
-        # more than the write or the draw here. Only for a buffer like
+        # locks, prefetch, priorities, the index written into each entry), which takes twice
+        # as long as the write itself and about half as long as the draw
+        # (benchmarks/bench_updater.py). Only for a buffer like
         # make_correction_buffer's: uniform sampler, no transforms.
         transform = getattr(buffer, "_transform", None)
         self._plain_buffer = type(buffer.sampler) is RandomSampler and not (
