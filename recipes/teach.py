@@ -11,7 +11,8 @@ in docs/teaching.md) correct the arm per action dimension while the method
 learns. Space pauses, Backspace restarts the episode, Esc saves and quits.
 The session is checkpointed every ``checkpoint_every_s`` seconds and on quit,
 Ctrl-C and SIGTERM; ``resume=<run folder>`` continues it. Metrics go to
-``<run folder>/logs/scalars/*.csv``, the final networks to ``models.pt``.
+``<run folder>/logs/scalars/*.csv`` (and W&B with ``logger=wandb``, the networks and
+the corrections buffer as artifacts at the end), the final networks to ``models.pt``.
 """
 
 from __future__ import annotations
@@ -24,9 +25,19 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
+from torchrl_coach.checkpoint import load_checkpoint
 from torchrl_coach.experiment import save_models, validate_config
-from torchrl_coach.teaching import build_session, validate_teach_config
-from torchrl_coach.tracking import finish, make_loggers
+from torchrl_coach.teaching import BUFFER_DIR, build_session, validate_teach_config
+from torchrl_coach.tracking import finish, log_corrections, make_loggers
+
+
+def saved_buffer(session) -> Path | None:
+    """The buffer snapshot the session's checkpoint names (None: no checkpoint, or empty)."""
+    if not session.checkpoint_path.is_file():
+        return None
+    payload, _ = load_checkpoint(session.checkpoint_path)
+    name = payload.get("buffer_snapshot")
+    return None if name is None else session.run_dir / BUFFER_DIR / name
 
 
 @hydra.main(config_path="../configs", config_name="teach", version_base="1.3")
@@ -37,7 +48,7 @@ def main(cfg: DictConfig) -> dict:
     # A resumed session keeps writing to its own folder (checkpoint, buffer, logs).
     run_dir = Path(cfg.resume) if cfg.resume else Path(HydraConfig.get().runtime.output_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    loggers = make_loggers(cfg, run_dir, name=run_dir.name)
+    loggers = make_loggers(cfg, run_dir, name=run_dir.name, job_type="teach")
     session = build_session(cfg, run_dir, loggers=loggers)
     if cfg.resume is None:
         OmegaConf.save(cfg, run_dir / "config.yaml")
@@ -53,6 +64,8 @@ def main(cfg: DictConfig) -> dict:
         result = session.run_loop()  # saves its checkpoint on the way out, whatever ends it
     finally:
         save_models(session.run, run_dir)
+        # the corrections the person gave, as the checkpoint's last buffer snapshot holds them
+        log_corrections(loggers, saved_buffer(session), corrections=len(session.run.buffer))
         finish(loggers)
     timings = {k: sorted(v) for k, v in session.timings.items() if v}
     summary = ", ".join(

@@ -32,6 +32,7 @@ from torchrl_coach.models import make_human_model, make_policy
 from torchrl_coach.overlap import EnvWorker, overlapped_steps
 from torchrl_coach.teacher_transform import TeacherTransform
 from torchrl_coach.teachers import SimulatedTeacher, Teacher
+from torchrl_coach.tracking import logger_problems
 from torchrl_coach.updater import METHODS, CoachUpdater, check_method
 
 EVAL_SEED_OFFSET = 1_000_003
@@ -98,6 +99,7 @@ def validate_config(cfg: DictConfig) -> None:
         )
     if cfg.logger.backend not in LOGGERS:
         problems.append(f"logger={cfg.logger.backend!r}: choose one of {list(LOGGERS)}.")
+    problems += logger_problems(cfg)
     if problems:
         raise ValueError(
             "invalid configuration:\n  - "

@@ -782,7 +782,8 @@ def train_vectorized(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         OmegaConf.save(cfg, run_dir / "config.yaml")
     resume_after = done_steps if cfg.get("resume") else None
     loggers = [
-        make_loggers(cfg, run_dir / f"seed_{s}", name=f"{run_dir.name}_seed{s}") for s in seeds
+        make_loggers(cfg, run_dir / f"seed_{s}", name=f"{run_dir.name}_seed{s}", seed=s)
+        for s in seeds
     ]
     losses = ["loss_single_update", "loss_batch_update"]
     losses += ["loss_human_model"] if updater.method == "bd_coach" else []

@@ -102,9 +102,9 @@ class Mp4VideoWriter:
             import wandb
 
             # The file is already encoded; TorchRL's WandbLogger.log_video would re-encode the
-            # raw frames through moviepy, which is not a dependency. _log_payload puts the
-            # video on the same per-prefix step axis (eval/step) as the eval scalars.
-            self.wandb_logger._log_payload(
+            # raw frames through moviepy, which is not a dependency. log_metrics puts the
+            # video on the step axis of the eval scalars (in their row, with tracking's logger).
+            self.wandb_logger.log_metrics(
                 {f"eval/{name}": wandb.Video(str(path), format="mp4")},
                 step=step,
             )

@@ -33,6 +33,11 @@ teacher:                     # the simulated teacher of section 4.1.5: P_h = 0.9
   tau: 1.5e-5
   epsilon: 0.1
 
+logger:                      # with logger=wandb: one project for the thesis' figures, one group per cell
+  project: torchrl_coach_thesis
+  group: fig5_3/${env.name}/${method.name}/e${error_magnitude}_K${buffer_size}_${observation}
+  tags: [fig5_3]
+
 hydra:
   sweeper:
     params:
