@@ -1,9 +1,14 @@
 """Plot success rate and feedback rate from run folders, as the thesis' figures do.
 
     python recipes/plot.py runs/ --out figures/plate_slide
+    python recipes/plot.py --wandb multirun/fig5_1/<date> --out figures/fig5_1
+    python recipes/plot.py --wandb-runs runs.csv --wandb-chart success.csv --out figures/w
 
 Finds every run under the given folders (a folder with ``logs/scalars``; the
-settings are read from the nearest ``config.yaml``), groups the runs by task,
+settings are read from the nearest ``config.yaml``), or the W&B runs (``--wandb``:
+the offline runs written under a folder; ``--wandb-runs`` and ``--wandb-chart``:
+the runs table and charts exported as CSV from the W&B interface, see
+docs/tracking.md), groups the runs by task,
 method and condition (error magnitude, buffer size, observation) and draws:
 
 * ``<out>_success.png/.pdf``: success rate against time step, the mean across
@@ -39,10 +44,20 @@ import matplotlib.pyplot as plt  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
 from torchrl_coach.tracking import LOG_SUBDIR, read_scalars  # noqa: E402
+from torchrl_coach.wandb_runs import WandbRun, find_wandb_runs, read_wandb_csv  # noqa: E402
+
+#: A run folder, or a run read from W&B (an offline run file or a CSV export)
+Run = Path | WandbRun
+
 
 # One read per run and prefix: the success table, the corrections table and the final
 # table all read a run's "eval/" scalars (the returned tables are only read, never changed).
-scalars = functools.cache(read_scalars)
+@functools.cache
+def scalars(run: Run, prefix: str = "") -> dict[int, dict[str, float]]:
+    if isinstance(run, WandbRun):
+        return run.scalars(prefix)
+    return read_scalars(run, prefix=prefix)
+
 
 STYLE = {"bd_coach": "-", "d_coach": ":"}
 LABEL = {"bd_coach": "BD-COACH", "d_coach": "D-COACH"}
@@ -64,7 +79,9 @@ def find_runs(roots: list[Path]) -> list[Path]:
 
 
 @functools.cache  # each figure reads a run's config several times
-def run_config(run: Path):
+def run_config(run: Run):
+    if isinstance(run, WandbRun):
+        return run.nested_config()
     for folder in (run, *run.parents):
         if (folder / "config.yaml").is_file():
             return OmegaConf.load(folder / "config.yaml")
@@ -89,7 +106,7 @@ def _same(value, wanted: str) -> bool:
         return str(value) == wanted
 
 
-def matches(run: Path, selects: list[dict[str, str]]) -> bool:
+def matches(run: Run, selects: list[dict[str, str]]) -> bool:
     """Whether the run's config matches any of ``selects`` (all keys of one); no selects: yes.
 
     ``method`` and ``env`` compare with ``method.name`` and ``env.name``.
@@ -107,7 +124,7 @@ def matches(run: Path, selects: list[dict[str, str]]) -> bool:
     return False
 
 
-def group_of(run: Path) -> Group:
+def group_of(run: Run) -> Group:
     cfg = run_config(run)
     condition = f"e={cfg.error_magnitude}, K={cfg.buffer_size}"
     if not str(cfg.env.name).startswith("kuka"):
@@ -121,7 +138,7 @@ def mean_std(values: list[float]) -> tuple[float, float]:
     return m, math.sqrt(var)
 
 
-def aggregate(runs: list[Path], prefix: str, metric: str, x: str | None = None):
+def aggregate(runs: list[Run], prefix: str, metric: str, x: str | None = None):
     """``{group: [(x, mean, std, n), ...]}`` over the runs of each group."""
     per_group: dict[Group, dict[float, list[float]]] = defaultdict(lambda: defaultdict(list))
     for run in runs:
@@ -192,7 +209,7 @@ def write_csv(curves, path: Path) -> None:
                 )
 
 
-def per_seed_final(runs: list[Path], last: int = 5) -> dict[Group, list[dict[str, float]]]:
+def per_seed_final(runs: list[Run], last: int = 5) -> dict[Group, list[dict[str, float]]]:
     """Per group, one entry per seed: its last evaluation and its mean over the last ``last``."""
     out: dict[Group, list[dict[str, float]]] = defaultdict(list)
     for run in runs:
@@ -222,7 +239,7 @@ FINAL_COLUMNS = [
 ]  # fmt: skip
 
 
-def write_final(runs: list[Path], path: Path) -> list[dict[str, str]]:
+def write_final(runs: list[Run], path: Path) -> list[dict[str, str]]:
     """``<out>_final.csv``; returns its rows."""
     rows = []
     for g, seeds in sorted(per_seed_final(runs).items()):
@@ -273,7 +290,29 @@ def markdown_table(rows: list[dict[str, str]]) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("roots", nargs="+", type=Path, help="folders holding run folders")
+    parser.add_argument("roots", nargs="*", type=Path, help="folders holding run folders")
+    parser.add_argument(
+        "--wandb",
+        action="append",
+        default=[],
+        type=Path,
+        metavar="FOLDER",
+        help="read the W&B runs written under FOLDER (offline runs, run-*.wandb); repeatable",
+    )
+    parser.add_argument(
+        "--wandb-runs",
+        type=Path,
+        metavar="CSV",
+        help="W&B's runs table exported as CSV (the runs' config columns); with --wandb-chart",
+    )
+    parser.add_argument(
+        "--wandb-chart",
+        action="append",
+        default=[],
+        type=Path,
+        metavar="CSV",
+        help="a W&B chart's data exported as CSV (eval/success_rate, ...); repeatable",
+    )
     parser.add_argument("--out", type=Path, default=Path("figures/results"))
     parser.add_argument(
         "--select",
@@ -296,10 +335,23 @@ def main() -> None:
         selects = [parse_select(text) for text in args.select]
     except ValueError as err:
         parser.error(str(err))
-    runs = [run for run in find_runs(args.roots) if matches(run, selects)]
+    if not (args.roots or args.wandb or args.wandb_runs):
+        parser.error("give run folders, --wandb FOLDER or --wandb-runs CSV --wandb-chart CSV.")
+    if bool(args.wandb_runs) != bool(args.wandb_chart):
+        parser.error("--wandb-runs (the runs table) and --wandb-chart (its data) go together.")
+    found: list[Run] = list(find_runs(args.roots))
+    for folder in args.wandb:
+        found += find_wandb_runs(folder)
+    if args.wandb_runs:
+        try:
+            found += read_wandb_csv(args.wandb_runs, args.wandb_chart)
+        except (OSError, ValueError) as err:
+            parser.error(str(err))
+    runs = [run for run in found if matches(run, selects)]
     if not runs:
         parser.error(
-            f"no run folders (with {LOG_SUBDIR}/scalars) under {args.roots}"
+            f"no runs (run folders with {LOG_SUBDIR}/scalars, W&B runs) under "
+            f"{[*args.roots, *args.wandb, *args.wandb_chart]}"
             + (f" matching --select {args.select}" if selects else "")
         )
     args.out.parent.mkdir(parents=True, exist_ok=True)
