@@ -368,17 +368,19 @@ def main() -> None:
     write_csv(corrections, args.out.with_name(args.out.name + "_corrections.csv"))
     feedback = aggregate(runs, "episode/", "feedback_rate", x="index")
     smoothed = f" (mean of {args.smooth} episodes)" if args.smooth > 1 else ""
-    draw(
-        feedback,
-        "time steps with feedback (%)" + smoothed,
-        "episode",
-        1.0,
-        args.out.with_name(args.out.name + "_feedback"),
-        smooth=args.smooth,
-    )
+    if feedback:  # a W&B chart export may hold the evaluations only
+        draw(
+            feedback,
+            "time steps with feedback (%)" + smoothed,
+            "episode",
+            1.0,
+            args.out.with_name(args.out.name + "_feedback"),
+            smooth=args.smooth,
+        )
     rows = write_final(runs, args.out.with_name(args.out.name + "_final.csv"))
     print(markdown_table(rows))
-    print(f"{len(runs)} runs in {len(success)} groups -> {args.out}_success.png, _feedback.png")
+    drawn = "_success.png" + (", _feedback.png" if feedback else " (no episode metrics)")
+    print(f"{len(runs)} runs in {len(success)} groups -> {args.out}{drawn}")
 
 
 if __name__ == "__main__":
