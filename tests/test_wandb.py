@@ -19,7 +19,9 @@ from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 from torchrl_coach.buffer import make_correction_buffer
+from torchrl_coach.checkpoint import load_checkpoint
 from torchrl_coach.experiment import load_policy, validate_config
+from torchrl_coach.teaching import CHECKPOINT_NAME
 from torchrl_coach.tracking import STEP_KEY, cell_name, flatten, read_scalars, unflatten
 from torchrl_coach.wandb_runs import WandbRun, find_wandb_runs, read_wandb_csv
 
@@ -196,8 +198,14 @@ def test_teaching_session_logs_its_corrections_buffer(tmp_path):
     assert corrections["name"] == kinds["model"]["name"] + "-corrections"
     buffer = make_correction_buffer(10000)
     buffer.loads(artifact_folder(corrections, tmp_path / "buffer"))
-    assert len(buffer) == corrections["metadata"]["corrections"] == 20
+    payload, _ = load_checkpoint(run_dir / CHECKPOINT_NAME)
+    given = payload["updater"]["counts"]["corrections"]
+    assert len(buffer) == corrections["metadata"]["corrections"] == given >= 20
     assert bool((buffer[:]["feedback"][:, 0] != 0).all())  # LEFT: the first table axis
+    saved = make_correction_buffer(10000)
+    saved.loads(run_dir / "buffer" / payload["buffer_snapshot"])
+    for key in ("observation", "action", "feedback"):
+        assert torch.equal(buffer[:][key], saved[:][key]), key
 
 
 def compose_train(*overrides: str):
