@@ -23,7 +23,7 @@ from torchrl_coach.checkpoint import load_checkpoint
 from torchrl_coach.experiment import load_policy, validate_config
 from torchrl_coach.teaching import CHECKPOINT_NAME
 from torchrl_coach.tracking import STEP_KEY, cell_name, flatten, read_scalars, unflatten
-from torchrl_coach.wandb_runs import WandbRun, find_wandb_runs, read_wandb_csv
+from torchrl_coach.wandb_runs import WandbRun, find_wandb_runs, read_wandb_csv, read_wandb_file
 
 ROOT = Path(__file__).resolve().parents[1]
 SHORT = ["total_steps=600", "eval_interval=300", "eval_episodes=1", "progress=false"]
@@ -294,3 +294,17 @@ def test_csv_exports_of_the_wandb_interface(tmp_path):
     chart.write_text('"step","b/seed0 - eval/success_rate"\n2500,1\n')
     with pytest.raises(ValueError, match="names run 'b/seed0'"):
         read_wandb_csv(runs_table, [chart])
+
+
+def test_a_resumed_run_continues_its_wandb_run(tmp_path):
+    run_dir = tmp_path / "run"
+    overrides = [*SHORT, "total_steps=300", "logger=wandb"]
+    recipe("train.py", run_dir, *overrides)
+    recipe("train.py", run_dir, *overrides, "total_steps=600", f"resume={run_dir}")
+    folders = sorted((run_dir / "wandb").glob("offline-run-*"))
+    assert len(folders) == 2 and len({read_wandb_file(f).id for f in folders}) == 1
+    (run,) = find_wandb_runs(run_dir)  # both parts, one run
+    assert sorted(run.scalars("eval/")) == [300, 600]
+    assert [a["aliases"] for a in run.artifacts] == [["latest", "step300"], ["latest", "step600"]]
+    steps = [row[STEP_KEY] for row in run.history]
+    assert steps == sorted(set(steps))
