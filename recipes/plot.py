@@ -340,8 +340,8 @@ def main() -> None:
     if bool(args.wandb_runs) != bool(args.wandb_chart):
         parser.error("--wandb-runs (the runs table) and --wandb-chart (its data) go together.")
     found: list[Run] = list(find_runs(args.roots))
-    for folder in args.wandb:
-        found += find_wandb_runs(folder)
+    for folder in args.wandb:  # the trainings and sessions; evaluate.py's runs repeat them
+        found += [run for run in find_wandb_runs(folder) if run.job_type != "eval"]
     if args.wandb_runs:
         try:
             found += read_wandb_csv(args.wandb_runs, args.wandb_chart)

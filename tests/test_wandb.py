@@ -140,6 +140,28 @@ def test_final_models_are_a_model_artifact_that_load_policy_reads(trained, tmp_p
     assert json.loads(proc.stdout)["method"] == "bd_coach"
 
 
+def test_evaluate_logs_an_eval_run_in_the_training_group(trained):
+    cmd = [sys.executable, str(ROOT / "recipes" / "evaluate.py"), str(trained)]
+    proc = subprocess.run(
+        [*cmd, "--episodes", "1", "--wandb"],
+        capture_output=True,
+        text=True,
+        env=wandb_env(trained.parent),
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    printed = json.loads(proc.stdout)
+    runs = {run.job_type: run for run in find_wandb_runs(trained)}
+    assert set(runs) == {"train", "eval"}
+    train, evaluation = runs["train"], runs["eval"]
+    assert (evaluation.group, evaluation.name) == (train.group, train.name)
+    assert (evaluation.project, evaluation.tags) == (train.project, train.tags)
+    assert evaluation.config["eval_episodes"] == 1 and evaluation.config["seed"] == 7
+    (row,) = evaluation.history
+    assert row[STEP_KEY] == 600 and row["eval/success_rate"] == printed["success_rate"]
+    assert evaluation.artifacts == []
+
+
 def test_plot_draws_the_same_tables_from_the_wandb_run(trained, tmp_path):
     outputs = {}
     for source, args in (("csv", [str(trained)]), ("wandb", ["--wandb", str(trained)])):
