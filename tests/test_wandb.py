@@ -327,6 +327,7 @@ def test_a_resumed_run_continues_its_wandb_run(tmp_path):
     assert len(folders) == 2 and len({read_wandb_file(f).id for f in folders}) == 1
     (run,) = find_wandb_runs(run_dir)  # both parts, one run
     assert sorted(run.scalars("eval/")) == [300, 600]
-    assert [a["aliases"] for a in run.artifacts] == [["latest", "step300"], ["latest", "step600"]]
+    aliases = [set(a["aliases"]) for a in run.artifacts]  # W&B keeps them in no set order
+    assert aliases == [{"latest", "step300"}, {"latest", "step600"}]
     steps = [row[STEP_KEY] for row in run.history]
     assert steps == sorted(set(steps))
