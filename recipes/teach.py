@@ -64,8 +64,8 @@ def main(cfg: DictConfig) -> dict:
         result = session.run_loop()  # saves its checkpoint on the way out, whatever ends it
     finally:
         save_models(session.run, run_dir)
-        # the corrections the person gave, as the checkpoint's last buffer snapshot holds them
-        log_corrections(loggers, saved_buffer(session), corrections=len(session.run.buffer))
+        if cfg.logger.backend == "wandb":  # the person's corrections, as last checkpointed
+            log_corrections(loggers, saved_buffer(session), corrections=len(session.run.buffer))
         finish(loggers)
     timings = {k: sorted(v) for k, v in session.timings.items() if v}
     summary = ", ".join(
