@@ -9,6 +9,10 @@ The pieces, each usable on its own in a training loop of your own:
 * :class:`CoachUpdater`: the D-COACH / BD-COACH update schedule.
 """
 
+# MuJoCo reads MUJOCO_GL once, when torchrl first imports it: importing gl_backend fills in
+# a backend that can work here (GLFW needs a display) before anything below imports torchrl.
+import torchrl_coach.gl_backend  # noqa: F401  # isort: skip
+
 # tensordict asks importlib whether pandas exists every time a TensorDictModule
 # writes its output (TensorDict.from_any); without pandas that is a file-system
 # search of ~0.1 ms per call, several times per training step. Once pandas is

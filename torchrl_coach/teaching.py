@@ -76,7 +76,9 @@ from torchrl.envs.utils import step_mdp  # noqa: E402
 
 from torchrl_coach.checkpoint import CheckpointError, load_checkpoint, save_checkpoint  # noqa: E402
 from torchrl_coach.experiment import Run  # noqa: E402
+from torchrl_coach.gl_backend import display_problems  # noqa: E402
 from torchrl_coach.human_teachers import GamepadTeacher, HumanTeacher, KeyboardTeacher  # noqa: E402
+from torchrl_coach.teaching_display import PLACEHOLDER_SIZE, TeachingWindow  # noqa: E402
 from torchrl_coach.tracking import log_metrics  # noqa: E402
 
 CHECKPOINT_NAME = "checkpoint.pt"
@@ -88,9 +90,6 @@ LIVE_PREFIX = "live-"
 SNAPSHOT_PREFIX = "snapshot-"
 #: Marks a checkpoint as a teaching session's (a training run's is refused on resume).
 SESSION_KIND = "teaching-session"
-PANEL_WIDTH = 340
-LINE_HEIGHT = 18
-PLACEHOLDER_SIZE = (360, 480)
 SPEED_STEP = 1.25
 #: The shortest time a frame stays on screen, as a fraction of the period.
 MIN_SHOW = 0.5
@@ -144,6 +143,8 @@ class SessionSettings:
         max_wall_s: the session ends after this many seconds of wall time
             (scripted sessions; ``None``: no limit).
         show_scene: False skips the render (a grey box instead; tests only).
+        scale: the scene is shown at its render size times this (a small render,
+            cheap in software, shown large).
         screenshot: a PNG path where the window is saved when the session ends.
         title: the window's title.
     """
@@ -158,6 +159,7 @@ class SessionSettings:
     max_steps: int | None = None
     max_wall_s: float | None = None
     show_scene: bool = True
+    scale: float = 1.0
     screenshot: str | None = None
     title: str = "torchrl_coach: teaching"
 
@@ -292,12 +294,9 @@ class TeachingSession:
         self._eval_results: list[bool] = []
         self._pending: deque[TensorDictBase] = deque()
         self._last_h = torch.zeros(self.teacher.action_dim)
-        self._frame_surface: pygame.Surface | None = None
         self._deadline = 0.0
         self._joysticks: dict[int, Any] = {}
-        self._screen: pygame.Surface | None = None
-        self._scene_rect = (PLACEHOLDER_SIZE[1], PLACEHOLDER_SIZE[0])
-        self._font: pygame.font.Font | None = None
+        self.window = TeachingWindow(self.settings.title, self.settings.scale)
         self._snapshot_seq = 0
         self._last_checkpoint = time.monotonic()
         self._checkpoint_thread: threading.Thread | None = None
@@ -363,7 +362,7 @@ class TeachingSession:
                 print(f"interrupted during an update; {self.checkpoint_path} left as it was.")
             else:
                 self.save(reason=self._quit_reason or "error")
-            if self.settings.screenshot and self._screen is not None:
+            if self.settings.screenshot and self.window.is_open:
                 self.screenshot(self.settings.screenshot)
             self.close()
         return {"reason": self._quit_reason, **self.summary()}
@@ -645,31 +644,13 @@ class TeachingSession:
 
     # ======================================================================== display =====
     def open_window(self) -> None:
-        """Starts pygame's display, font and (for a gamepad) joystick modules.
-
-        The window itself opens with the first frame, whose size it takes.
-        """
-        pygame.display.init()
-        pygame.font.init()
-        if isinstance(self.teacher, GamepadTeacher):
-            pygame.joystick.init()
-        self._font = pygame.font.Font(None, 20)
-
-    def _ensure_window(self, scene_size: tuple[int, int]) -> None:
-        if self._screen is not None:
-            return
-        height, width = scene_size
-        self._scene_rect = (width, height)
-        # Tall enough for the display, the key map and up to 3 status lines (pause...).
-        panel = LINE_HEIGHT * (len(self.hud_lines()) + 3) + 20
-        self._screen = pygame.display.set_mode((width + PANEL_WIDTH, max(height, panel)))
-        pygame.display.set_caption(self.settings.title)
+        """Starts pygame's display (the window opens with the first frame, at its size)."""
+        self.window.open(joysticks=isinstance(self.teacher, GamepadTeacher))
 
     def close(self) -> None:
         """Closes the window (the envs stay open: they belong to the run)."""
         self._joysticks.clear()
-        if pygame.display.get_init():
-            pygame.display.quit()
+        self.window.close()
 
     def _render(self) -> np.ndarray:
         env = self._env.base_env if hasattr(self._env, "base_env") else self._env
@@ -681,11 +662,10 @@ class TeachingSession:
             start = time.perf_counter()
             frame = self._render()
             self.timings["render"].append(time.perf_counter() - start)
-            h, w = frame.shape[:2]
-            self._ensure_window((h, w))
-            self._frame_surface = pygame.image.frombuffer(frame.tobytes(), (w, h), "RGB")
+            self.window.ensure(frame.shape[:2], len(self.hud_lines()))
+            self.window.set_frame(frame)
         else:
-            self._ensure_window(PLACEHOLDER_SIZE)
+            self.window.ensure(PLACEHOLDER_SIZE, len(self.hud_lines()))
         self._draw()
         now = self._now()
         # Deadlines keep to a grid of one period, so the average pace is real time
@@ -777,32 +757,11 @@ class TeachingSession:
         return lines
 
     def _draw(self) -> None:
-        screen, font = self._screen, self._font
-        if screen is None or font is None:
-            return
-        screen.fill((25, 25, 30))
-        if self._frame_surface is not None:
-            screen.blit(self._frame_surface, (0, 0))
-        else:
-            w, h = self._scene_rect
-            pygame.draw.rect(screen, (70, 70, 75), (0, 0, w, h))
-        x = screen.get_width() - PANEL_WIDTH + 12
-        y = 10
-        for text, colour in self.hud_lines():
-            if text:
-                screen.blit(font.render(text, True, colour), (x, y))
-            y += LINE_HEIGHT
-        pygame.display.flip()
+        self.window.draw(self.hud_lines())
 
     def screenshot(self, path: str | Path) -> Path:
         """Saves the window as it is now (PNG)."""
-        if self._screen is None:
-            raise RuntimeError("the window is not open.")
-        self._draw()
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        pygame.image.save(self._screen, str(path))
-        return path
+        return self.window.save(path, self.hud_lines())
 
     # ==================================================================== checkpoints =====
     def _maybe_checkpoint(self) -> None:
@@ -970,6 +929,9 @@ def validate_teach_config(cfg: DictConfig) -> None:
         problems.append(f"resume={cfg.resume}: no {CHECKPOINT_NAME} in that folder.")
     if cfg.script is not None and not Path(cfg.script).is_file():
         problems.append(f"script={cfg.script}: no such file.")
+    if not float(cfg.view.get("scale", 1.0)) > 0:
+        problems.append(f"view.scale={cfg.view.scale}: must be > 0.")
+    problems += display_problems(bool(cfg.view.show_scene))
     if problems:
         raise ValueError("invalid teaching configuration:\n  - " + "\n  - ".join(problems))
 
@@ -985,6 +947,7 @@ def settings_from_config(cfg: DictConfig) -> SessionSettings:
         max_steps=int(cfg.total_steps),
         max_wall_s=None if cfg.max_wall_s is None else float(cfg.max_wall_s),
         show_scene=bool(cfg.view.show_scene),
+        scale=float(cfg.view.get("scale", 1.0)),
         screenshot=cfg.view.screenshot,
         title=f"torchrl_coach: teaching {cfg.env.name} with {cfg.method.name}",
     )
