@@ -33,7 +33,8 @@ max_wall_s: null             # end the session after this many seconds (scripted
 
 view:
   render_size: [480, 640]    # KUKA frames (height, width); Meta-World renders 480 x 480
-  scale: 1.0                 # the scene is shown at render_size x scale (2 with [240, 320] on a CPU)
+  scale: 1.0                 # the scene is shown at render_size x scale
+  quality: auto              # full (MSAA, shadows) | fast (neither: ~5x cheaper in software) | auto: full with a GPU
   show_scene: true           # false: no render, a grey box (tests)
   screenshot: null           # a PNG path: the window is saved there when the session ends
 

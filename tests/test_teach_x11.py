@@ -27,22 +27,32 @@ from tensordict import TensorDict
 
 from torchrl_coach.checkpoint import load_checkpoint
 from torchrl_coach.teaching import CHECKPOINT_NAME
-from torchrl_coach.teaching_display import BACKGROUND, LINE_HEIGHT, hud_font, hud_origin
-from torchrl_coach.x11 import grab_window, start_xvfb
+from torchrl_coach.teaching_display import (
+    BACKGROUND,
+    LINE_HEIGHT,
+    PANEL_WIDTH,
+    hud_font,
+    hud_origin,
+)
+from torchrl_coach.x11 import Xvfb, grab_window, start_xvfb
 
 ROOT = Path(__file__).resolve().parents[1]
-RENDER = (240, 320)  # what software rendering keeps near real time (docs/teaching.md)
+SMALL = (240, 320)  # shown at twice the size (view.scale=2)
 GREEN, WHITE = (90, 220, 110), (235, 235, 235)  # the display's colours for these lines
+
+
+def start_or_skip() -> Xvfb:
+    if shutil.which("xdotool") is None:
+        pytest.skip("xdotool is not installed (Debian: apt-get install xdotool)")
+    try:
+        return start_xvfb()
+    except RuntimeError as err:
+        pytest.skip(f"no X server could be started: {err}")
 
 
 @pytest.fixture(scope="module")
 def xserver():
-    if shutil.which("xdotool") is None:
-        pytest.skip("xdotool is not installed (Debian: apt-get install xdotool)")
-    try:
-        server = start_xvfb()
-    except RuntimeError as err:
-        pytest.skip(f"no X server could be started: {err}")
+    server = start_or_skip()
     yield server.display
     server.stop()
 
@@ -50,8 +60,16 @@ def xserver():
 class LiveSession:
     """``recipes/teach.py`` in a window of the X server, with xdotool at the keyboard."""
 
-    def __init__(self, display: str, run_dir: Path, backend: str | None, *overrides: str):
+    def __init__(
+        self,
+        display: str,
+        run_dir: Path,
+        backend: str | None,
+        render: tuple[int, int] = (480, 640),
+        scale: int = 1,
+    ):
         self.display, self.run_dir = display, run_dir
+        self.scene_size = (render[0] * scale, render[1] * scale)  # (height, width) on screen
         env = {k: v for k, v in os.environ.items() if k not in ("SDL_VIDEODRIVER", "MUJOCO_GL")}
         env.pop("PYOPENGL_PLATFORM", None)  # the backends pick their own
         env.update(DISPLAY=display, PYTHONPATH=f"{ROOT}{os.pathsep}{env.get('PYTHONPATH', '')}")
@@ -63,17 +81,21 @@ class LiveSession:
             sys.executable,
             str(ROOT / "recipes" / "teach.py"),
             f"hydra.run.dir={run_dir}",
-            f"view.render_size=[{RENDER[0]},{RENDER[1]}]",
-            "view.scale=2",
+            f"view.render_size=[{render[0]},{render[1]}]",
+            f"view.scale={scale}",
             "eval_interval=1000000",
             "checkpoint_every_s=1000",
-            "max_wall_s=50",  # a stuck session ends on its own
-            *overrides,
+            "max_wall_s=60",  # a stuck session ends on its own
         ]
         with self.log.open("w") as out:
             self.proc = subprocess.Popen(cmd, env=env, stdout=out, stderr=subprocess.STDOUT)
+        self.window = 0
+
+    def ready(self) -> LiveSession:
+        """Waits for the window and gives it the keyboard focus."""
         self.window = self._find_window(timeout=90.0)
         self.xdotool("windowfocus", str(self.window))
+        return self
 
     def output(self) -> str:
         return self.log.read_text()[-3000:]
@@ -98,6 +120,12 @@ class LiveSession:
     def grab(self) -> np.ndarray:
         assert self.proc.poll() is None, self.output()
         return grab_window(self.display, self.window)
+
+    def scene(self, shot: np.ndarray) -> np.ndarray:
+        return shot[: self.scene_size[0], : self.scene_size[1]]
+
+    def panel(self, shot: np.ndarray) -> np.ndarray:
+        return shot[:, self.scene_size[1] :]
 
     def hold(self, key: str, seconds: float) -> np.ndarray:
         """Holds a key, grabs the window while it is down, releases it."""
@@ -132,10 +160,6 @@ def hud_has(shot: np.ndarray, text: str, colour: tuple[int, int, int]) -> bool:
     )
 
 
-def scene(shot: np.ndarray) -> np.ndarray:
-    return shot[: 2 * RENDER[0], : 2 * RENDER[1]]
-
-
 def stored_feedback(run_dir: Path) -> torch.Tensor:
     """The feedback column of the buffer snapshot the checkpoint names, in insertion order."""
     payload, _ = load_checkpoint(run_dir / CHECKPOINT_NAME)
@@ -145,13 +169,14 @@ def stored_feedback(run_dir: Path) -> torch.Tensor:
 
 def test_real_window_updates_shows_typed_corrections_and_saves_them(xserver, tmp_path) -> None:
     run_dir = tmp_path / "run"
-    session = LiveSession(xserver, run_dir, None)  # MUJOCO_GL unset: the default (GLFW)
+    # As a person starts it: MUJOCO_GL unset (GLFW with a display), default view settings.
+    session = LiveSession(xserver, run_dir, None).ready()
     try:
         first = session.grab()
         time.sleep(1.0)
         later = session.grab()
         # The display counts steps: consecutive grabs differ, so the window is not frozen.
-        assert not np.array_equal(first[:, 2 * RENDER[1] :], later[:, 2 * RENDER[1] :])
+        assert not np.array_equal(session.panel(first), session.panel(later))
         left = session.hold("Left", 2.0)  # screen-left: h[0] = +1
         assert hud_has(left, "correction now  [+1  0 ]", GREEN), "HUD misses the held Left"
         if os.environ.get("TORCHRL_COACH_SCREENSHOT"):
@@ -164,7 +189,8 @@ def test_real_window_updates_shows_typed_corrections_and_saves_them(xserver, tmp
         last = session.grab()
         assert hud_has(last, "correction now  [ 0  0 ]", WHITE)
         # The scene moved: the policy learned from the corrections and the arm followed.
-        assert np.abs(scene(last).astype(int) - scene(first)).max() > 50
+        moved = np.abs(session.scene(last).astype(int) - session.scene(first))
+        assert moved.max() > 50
     finally:
         rc = session.quit()
     assert rc == 0, session.output()
@@ -180,15 +206,32 @@ def test_real_window_updates_shows_typed_corrections_and_saves_them(xserver, tmp
     assert int(left_rows.nonzero().max()) < int(away_rows.nonzero().min())
 
 
-@pytest.mark.parametrize("backend", ["osmesa", "egl"])
-def test_real_window_updates_with_each_headless_backend(xserver, tmp_path, backend) -> None:
-    session = LiveSession(xserver, tmp_path / "run", backend)
+def test_real_window_updates_with_each_headless_backend(tmp_path) -> None:
+    # Both sessions start at once, each on an X server of its own (the keyboard focus is
+    # per server), so that their start-up times overlap.
+    backends = ("osmesa", "egl")
+    servers = [start_or_skip() for _ in backends]
+    sessions: list[LiveSession] = []
     try:
-        first = session.grab()
-        left = session.hold("Left", 1.5)
-        assert not np.array_equal(first, left)
-        assert hud_has(left, "correction now  [+1  0 ]", GREEN)
+        for server, backend in zip(servers, backends):
+            session = LiveSession(server.display, tmp_path / backend, backend, SMALL, 2)
+            sessions.append(session)
+        for session in sessions:
+            try:
+                first = session.ready().grab()
+                left = session.hold("Left", 1.5)
+                assert not np.array_equal(session.panel(first), session.panel(left))
+                # The scene is shown at twice its render size, the display beside it.
+                assert left.shape[1] == 2 * SMALL[1] + PANEL_WIDTH
+                assert left.shape[0] >= 2 * SMALL[0]
+                assert hud_has(left, "correction now  [+1  0 ]", GREEN)
+            finally:
+                rc = session.quit()
+            assert rc == 0, session.output()
+            assert "session ended (quit)" in session.output()
     finally:
-        rc = session.quit()
-    assert rc == 0, session.output()
-    assert "session ended (quit)" in session.output()
+        for session in sessions:
+            if session.proc.poll() is None:
+                session.proc.kill()
+        for server in servers:
+            server.stop()

@@ -58,19 +58,24 @@ def choose_gl_backend(environ: MutableMapping[str, str] | None = None) -> str:
 
     Has no effect on rendering once ``mujoco`` is imported (it read the variable then).
     """
-    environ = os.environ if environ is None else environ
-    if not environ.get("MUJOCO_GL", "").strip() and "mujoco" not in sys.modules:
-        environ["MUJOCO_GL"] = default_backend(environ)
+    target = os.environ if environ is None else environ
+    if not target.get("MUJOCO_GL", "").strip() and "mujoco" not in sys.modules:
+        target["MUJOCO_GL"] = default_backend(target)
     return active_backend(environ)
 
 
 def active_backend(environ: MutableMapping[str, str] | None = None) -> str:
-    """The backend MuJoCo renders through: ``glfw``, ``egl`` or ``osmesa`` (or the raw value)."""
-    environ = os.environ if environ is None else environ
-    context = sys.modules.get("mujoco.gl_context")
-    if context is not None and getattr(context, "GLContext", None) is not None:
-        # Once imported, MuJoCo's choice is made: report it, not the variable.
-        return context.GLContext.__module__.rsplit(".", 1)[-1]
+    """The backend MuJoCo renders through: ``glfw``, ``egl`` or ``osmesa`` (or the raw value).
+
+    For this process (``environ`` None) once ``mujoco`` is imported, the one it chose then;
+    otherwise the one ``environ`` selects.
+    """
+    if environ is None:
+        context = sys.modules.get("mujoco.gl_context")
+        if context is not None and getattr(context, "GLContext", None) is not None:
+            # MuJoCo's choice is made: report it, not the variable (which may have changed).
+            return context.GLContext.__module__.rsplit(".", 1)[-1]
+        environ = os.environ
     value = environ.get("MUJOCO_GL", "").strip().lower()
     return "glfw" if value in GLFW_VALUES else value
 
@@ -79,6 +84,7 @@ def display_problems(
     show_scene: bool = True, environ: MutableMapping[str, str] | None = None
 ) -> list[str]:
     """Why a teaching window (with the scene, if ``show_scene``) cannot work here; [] if it can."""
+    backend = active_backend(environ)
     environ = os.environ if environ is None else environ
     problems: list[str] = []
     video = environ.get("SDL_VIDEODRIVER", "").strip().lower()
@@ -91,7 +97,6 @@ def display_problems(
         )
     if not show_scene:
         return problems
-    backend = active_backend(environ)
     if backend not in ("glfw", *HEADLESS):
         problems.append(
             f"MUJOCO_GL={environ.get('MUJOCO_GL')!r}: choose glfw (with a display), "

@@ -78,7 +78,13 @@ from torchrl_coach.checkpoint import CheckpointError, load_checkpoint, save_chec
 from torchrl_coach.experiment import Run  # noqa: E402
 from torchrl_coach.gl_backend import display_problems  # noqa: E402
 from torchrl_coach.human_teachers import GamepadTeacher, HumanTeacher, KeyboardTeacher  # noqa: E402
-from torchrl_coach.teaching_display import PLACEHOLDER_SIZE, TeachingWindow  # noqa: E402
+from torchrl_coach.teaching_display import (  # noqa: E402
+    PLACEHOLDER_SIZE,
+    RENDER_QUALITIES,
+    TeachingWindow,
+    apply_render_quality,
+    slow_render_hint,
+)
 from torchrl_coach.tracking import log_metrics  # noqa: E402
 
 CHECKPOINT_NAME = "checkpoint.pt"
@@ -145,6 +151,9 @@ class SessionSettings:
         show_scene: False skips the render (a grey box instead; tests only).
         scale: the scene is shown at its render size times this (a small render,
             cheap in software, shown large).
+        quality: ``full``, ``fast`` (no multisampling, no shadows) or ``auto``
+            (``full`` with a GPU, else ``fast``), see
+            :func:`~torchrl_coach.teaching_display.apply_render_quality`.
         screenshot: a PNG path where the window is saved when the session ends.
         title: the window's title.
     """
@@ -160,6 +169,7 @@ class SessionSettings:
     max_wall_s: float | None = None
     show_scene: bool = True
     scale: float = 1.0
+    quality: str = "full"
     screenshot: str | None = None
     title: str = "torchrl_coach: teaching"
 
@@ -297,6 +307,10 @@ class TeachingSession:
         self._deadline = 0.0
         self._joysticks: dict[int, Any] = {}
         self.window = TeachingWindow(self.settings.title, self.settings.scale)
+        self.quality = self.settings.quality
+        if self.settings.show_scene:  # before the envs' first render creates their renderers
+            for env in (run.env.base_env, getattr(run.eval_env, "base_env", run.eval_env)):
+                self.quality = apply_render_quality(env, self.settings.quality)
         self._snapshot_seq = 0
         self._last_checkpoint = time.monotonic()
         self._checkpoint_thread: threading.Thread | None = None
@@ -711,6 +725,16 @@ class TeachingSession:
         achieved = self.achieved_speed()
         running = "" if math.isnan(achieved) else f" (running x{achieved:.2f})"
         lines.append((f"speed x{self.speed:.2f}{running}", grey))
+        hint = slow_render_hint(
+            self.timings["render"],
+            self._period(),
+            achieved,
+            self.speed,
+            self.window.frame_size,
+            self.window.scale,
+            self.quality,
+        )
+        lines += [(line, yellow) for line in hint]
         h = self.teacher.current()
         signs = " ".join({1: "+1", -1: "-1", 0: " 0"}[int(v)] for v in h.tolist())
         lines.append((f"correction now  [{signs} ]", green if bool((h != 0).any()) else white))
@@ -931,6 +955,10 @@ def validate_teach_config(cfg: DictConfig) -> None:
         problems.append(f"script={cfg.script}: no such file.")
     if not float(cfg.view.get("scale", 1.0)) > 0:
         problems.append(f"view.scale={cfg.view.scale}: must be > 0.")
+    if cfg.view.get("quality", "full") not in RENDER_QUALITIES:
+        problems.append(
+            f"view.quality={cfg.view.quality!r}: choose one of {list(RENDER_QUALITIES)}."
+        )
     problems += display_problems(bool(cfg.view.show_scene))
     if problems:
         raise ValueError("invalid teaching configuration:\n  - " + "\n  - ".join(problems))
@@ -948,6 +976,7 @@ def settings_from_config(cfg: DictConfig) -> SessionSettings:
         max_wall_s=None if cfg.max_wall_s is None else float(cfg.max_wall_s),
         show_scene=bool(cfg.view.show_scene),
         scale=float(cfg.view.get("scale", 1.0)),
+        quality=str(cfg.view.get("quality", "full")),
         screenshot=cfg.view.screenshot,
         title=f"torchrl_coach: teaching {cfg.env.name} with {cfg.method.name}",
     )

@@ -28,16 +28,27 @@ os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 import numpy as np  # noqa: E402
 import pygame  # noqa: E402
 
+from torchrl_coach.gl_backend import has_gpu  # noqa: E402
+
 PANEL_WIDTH = 340
 LINE_HEIGHT = 18
 PLACEHOLDER_SIZE = (360, 480)
-#: Status lines that may appear after the window opened (pause, gamepad, message, slow render).
-SPARE_LINES = 4
+#: Status lines that may appear after the window opened (pause, gamepad, message, 2 of hint).
+SPARE_LINES = 5
 BACKGROUND = (25, 25, 30)
 FONT_SIZE = 20
+GLYPH_CACHE = 256  # rendered display lines kept
 FRAMEBUFFER_HINT = "SDL_FRAMEBUFFER_ACCELERATION"
+#: The display suggests a smaller render once the median render of the last frames takes
+#: more than this share of a frame period and the session runs below 90 % of the speed asked.
+SLOW_RENDER_SHARE = 0.5
+SMALLEST_HINTED = 120  # rows: below that the scene is hard to read, even scaled up
 
 HudLines = Sequence[tuple[str, tuple[int, int, int]]]
+#: ``view.quality``: ``full`` renders as MuJoCo does by default (4x multisampling, shadows);
+#: ``fast`` turns both off, about 5x cheaper in software at 640 x 480 (docs/teaching.md);
+#: ``auto``: ``full`` where a GPU is present, else ``fast``.
+RENDER_QUALITIES = ("auto", "full", "fast")
 
 
 def disable_framebuffer_acceleration(environ: MutableMapping[str, str] | None = None) -> None:
@@ -53,6 +64,33 @@ def disable_framebuffer_acceleration(environ: MutableMapping[str, str] | None = 
     environ[FRAMEBUFFER_HINT] = "0"
 
 
+def resolve_quality(quality: str) -> str:
+    """``full`` or ``fast`` for a ``view.quality`` value."""
+    if quality not in RENDER_QUALITIES:
+        raise ValueError(f"view.quality={quality!r}: choose one of {list(RENDER_QUALITIES)}.")
+    if quality == "auto":
+        return "full" if has_gpu() else "fast"
+    return quality
+
+
+def apply_render_quality(env: object, quality: str) -> str:
+    """Sets the render quality on the env's ``MjModel``; returns ``full`` or ``fast``.
+
+    Takes effect for a renderer created afterwards (the KUKA and Meta-World envs create
+    theirs at the first ``render()``): the multisample count is fixed with the OpenGL
+    context, shadows are drawn for each light that casts them. Neither changes the physics.
+    """
+    quality = resolve_quality(quality)
+    if quality == "full":
+        return quality
+    model = getattr(env, "model", None) or getattr(getattr(env, "_env", None), "model", None)
+    if model is None:
+        raise ValueError(f"view.quality={quality}: {type(env).__name__} has no MuJoCo model.")
+    model.vis.quality.offsamples = 0
+    model.light_castshadow[:] = 0
+    return quality
+
+
 def hud_origin(window_width: int) -> tuple[int, int]:
     """Where the display's first line is drawn (x, y); line ``i`` is ``i * LINE_HEIGHT`` below."""
     return window_width - PANEL_WIDTH + 12, 10
@@ -61,6 +99,36 @@ def hud_origin(window_width: int) -> tuple[int, int]:
 def hud_font() -> pygame.font.Font:
     """The display's font (pygame's default font; needs ``pygame.font.init()``)."""
     return pygame.font.Font(None, FONT_SIZE)
+
+
+def slow_render_hint(
+    renders: Sequence[float],
+    period: float,
+    achieved: float,
+    asked: float,
+    render_size: tuple[int, int] | None,
+    scale: float,
+    quality: str = "fast",
+) -> list[str]:
+    """What to change when rendering holds the session below real time (display lines), or [].
+
+    ``renders``: recent render times [s]; ``render_size``: (height, width) of the frames.
+    Halving both sides makes a software render about 2 to 4 times cheaper
+    (``benchmarks/bench_teach_display.py``); the window keeps its size with twice the scale.
+    """
+    if render_size is None or len(renders) < 10 or not achieved < 0.9 * asked:
+        return []
+    recent = sorted(renders[-20:])
+    median = recent[len(recent) // 2]
+    if median <= SLOW_RENDER_SHARE * period:
+        return []
+    h, w = render_size
+    slow = f"slow render ({1e3 * median:.0f} ms a frame), try:"
+    if quality == "full":
+        return [slow, "  view.quality=fast"]
+    if h // 2 < SMALLEST_HINTED:
+        return [slow, "  a lower speed (- key)"]
+    return [slow, f"  view.render_size=[{h // 2},{w // 2}] view.scale={2 * scale:g}"]
 
 
 class TeachingWindow:
@@ -78,6 +146,11 @@ class TeachingWindow:
         self.font: pygame.font.Font | None = None
         self.scene_rect = (PLACEHOLDER_SIZE[1], PLACEHOLDER_SIZE[0])  # (width, height)
         self._frame: pygame.Surface | None = None
+        # Rendered lines by (text, colour): most of the display (the key map, the task) is
+        # the same every frame, and rendering text is most of a frame's drawing.
+        self._glyphs: dict[tuple[str, tuple[int, int, int]], pygame.Surface] = {}
+        #: (height, width) of the last frame rendered; None before the first.
+        self.frame_size: tuple[int, int] | None = None
 
     @property
     def is_open(self) -> bool:
@@ -106,6 +179,7 @@ class TeachingWindow:
     def set_frame(self, frame: np.ndarray) -> None:
         """The scene to show from now on: an (H, W, 3) uint8 RGB array."""
         h, w = frame.shape[:2]
+        self.frame_size = (h, w)
         surface = pygame.image.frombuffer(frame.tobytes(), (w, h), "RGB")
         if self.scene_rect != (w, h):
             # Bilinear: a small render scaled up stays smooth (about 1 ms at 640 x 480).
@@ -122,9 +196,14 @@ class TeachingWindow:
         else:
             pygame.draw.rect(screen, (70, 70, 75), (0, 0, *self.scene_rect))
         x, y = hud_origin(screen.get_width())
+        if len(self._glyphs) > GLYPH_CACHE:
+            self._glyphs.clear()  # counters change every frame: keep the cache small
         for text, colour in lines:
             if text:
-                screen.blit(font.render(text, True, colour), (x, y))
+                glyphs = self._glyphs.get((text, colour))
+                if glyphs is None:
+                    glyphs = self._glyphs[text, colour] = font.render(text, True, colour)
+                screen.blit(glyphs, (x, y))
             y += LINE_HEIGHT
         pygame.display.flip()
 
