@@ -2,7 +2,7 @@
 
 MuJoCo reads ``MUJOCO_GL`` once, when ``mujoco`` is first imported (torchrl
 imports it with ``torchrl.envs``), and its default, GLFW, needs a display. So
-``torchrl_coach`` fills in ``MUJOCO_GL`` when it is unset, as its first
+on Linux ``torchrl_coach`` fills in ``MUJOCO_GL`` when it is unset, as its first
 import: with a display, GLFW (MuJoCo's own default: nothing changes); without
 one, EGL where a GPU is present and OSMesa (Mesa's software renderer)
 otherwise, where GLFW could only fail. A value set by the user is kept.
@@ -27,6 +27,8 @@ from pathlib import Path
 GLFW_VALUES = ("", "enable", "enabled", "on", "true", "1", "glfw", "glx")
 #: Backends that need no display.
 HEADLESS = ("egl", "osmesa")
+#: Only Linux has a choice of backends (and DISPLAY says whether there is a screen).
+LINUX = sys.platform.startswith("linux")
 #: SDL video drivers that show nothing and need no display (scripted sessions, tests).
 HEADLESS_VIDEO = ("dummy", "offscreen")
 
@@ -59,6 +61,8 @@ def choose_gl_backend(environ: MutableMapping[str, str] | None = None) -> str:
     Has no effect on rendering once ``mujoco`` is imported (it read the variable then).
     """
     target = os.environ if environ is None else environ
+    if not LINUX:  # macOS and Windows have one backend each (cgl, wgl): MuJoCo picks it
+        return active_backend(environ)
     if not target.get("MUJOCO_GL", "").strip() and "mujoco" not in sys.modules:
         target["MUJOCO_GL"] = default_backend(target)
     return active_backend(environ)
@@ -83,7 +87,12 @@ def active_backend(environ: MutableMapping[str, str] | None = None) -> str:
 def display_problems(
     show_scene: bool = True, environ: MutableMapping[str, str] | None = None
 ) -> list[str]:
-    """Why a teaching window (with the scene, if ``show_scene``) cannot work here; [] if it can."""
+    """Why a teaching window (with the scene, if ``show_scene``) cannot work here; [] if it can.
+
+    Only judged on Linux; elsewhere MuJoCo and SDL have one way each and report their own errors.
+    """
+    if not LINUX:
+        return []
     backend = active_backend(environ)
     environ = os.environ if environ is None else environ
     problems: list[str] = []
