@@ -28,6 +28,7 @@ and the rest of the step (torchrl's ``timeit``).
 from __future__ import annotations
 
 import argparse
+import functools
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -37,6 +38,7 @@ from hydra import compose, initialize_config_dir
 from torchrl._utils import timeit
 
 from torchrl_coach.envs.metaworld import METAWORLD_TASKS
+from torchrl_coach.envs.oracle_action import ORACLE_ACTIONS, shape_oracle_action
 from torchrl_coach.experiment import TrainingSteps, build_run
 
 CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")
@@ -65,7 +67,7 @@ def bare_loop(task: str, seed: int) -> Iterator[None]:
         yield
 
 
-def plain_loop(task: str, seed: int, steps: int) -> Iterator[None]:
+def plain_loop(task: str, seed: int, steps: int, oracle_action: str = "raw") -> Iterator[None]:
     """Algorithm 4 by hand: no TorchRL, no TensorDict; one step per ``next``."""
     import math
 
@@ -96,7 +98,8 @@ def plain_loop(task: str, seed: int, steps: int) -> Iterator[None]:
         obs = torch.from_numpy(observation_from_state(state, "relative")).float()
         with torch.no_grad():
             action = policy(obs)
-        diff = torch.from_numpy(oracle.get_action(state).clip(-1, 1)).float() - action
+        command = shape_oracle_action(oracle.get_action(state), oracle_action)
+        diff = torch.from_numpy(command).float() - action
         p_h = 0.9 * math.exp(-1.5e-5 * t)
         h = torch.sign(diff) * (diff.abs() > epsilon) * float(torch.rand(1, generator=rng) < p_h)
         state, _, _, truncated, info = env.step(action.numpy())
@@ -119,14 +122,17 @@ def plain_loop(task: str, seed: int, steps: int) -> Iterator[None]:
 
 
 def training_loop(
-    method: str, task_cfg: str, steps: int, seed: int, overlap: bool = False
+    method: str,
+    task_cfg: str,
+    steps: int,
+    seed: int,
+    overlap: bool = False,
+    oracle_action: str = "raw",
 ) -> Iterator[None]:
     """The recipe's loop (collector or overlapped, teacher, updater): one step per ``next``."""
     with initialize_config_dir(config_dir=CONFIGS, version_base="1.3"):
-        cfg = compose(
-            "train",
-            overrides=[f"method={method}", f"env={task_cfg}", f"seed={seed}", "progress=false"],
-        )
+        overrides = [f"method={method}", f"env={task_cfg}", f"seed={seed}", "progress=false"]
+        cfg = compose("train", overrides=[*overrides, f"teacher.oracle_action={oracle_action}"])
     run = build_run(cfg)
     name = f"{method}{'_overlap' if overlap else ''}"
     update = run.updater.step
@@ -174,17 +180,30 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--chunk", type=int, default=500, help="steps per turn of each loop")
+    parser.add_argument(
+        "--oracle-action",
+        default="raw",
+        choices=ORACLE_ACTIONS,
+        help="the teacher's comparison (teacher.oracle_action) in the recipe and plain loops",
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     task_cfg = args.task.replace("-", "_")
-    print(f"{args.steps} steps of {args.task}, seed {args.seed}, torch threads {args.threads}")
+    print(
+        f"{args.steps} steps of {args.task}, seed {args.seed}, torch threads {args.threads}, "
+        f"teacher.oracle_action={args.oracle_action}"
+    )
+    recipe = functools.partial(
+        training_loop, task_cfg=task_cfg, steps=args.steps, seed=args.seed,
+        oracle_action=args.oracle_action,
+    )  # fmt: skip
     loops = {
         "bare": bare_loop(args.task, args.seed),
-        "bd_coach": training_loop("bd_coach", task_cfg, args.steps, args.seed),
-        "d_coach": training_loop("d_coach", task_cfg, args.steps, args.seed),
-        "bd_coach_overlap": training_loop("bd_coach", task_cfg, args.steps, args.seed, True),
-        "d_coach_overlap": training_loop("d_coach", task_cfg, args.steps, args.seed, True),
-        "plain": plain_loop(args.task, args.seed, args.steps),
+        "bd_coach": recipe("bd_coach"),
+        "d_coach": recipe("d_coach"),
+        "bd_coach_overlap": recipe("bd_coach", overlap=True),
+        "d_coach_overlap": recipe("d_coach", overlap=True),
+        "plain": plain_loop(args.task, args.seed, args.steps, args.oracle_action),
     }
     timeit.erase()
     per_step = measure(loops, args.steps, args.chunk)

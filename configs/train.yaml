@@ -21,6 +21,7 @@ teacher:
   alpha: 0.9                 # P_h = alpha * exp(-tau * t)
   tau: 1.5e-5
   epsilon: 0.1               # no correction on a dimension within epsilon of the oracle
+  oracle_action: raw         # raw (the thesis: h = sign(a_oracle - a), the oracle as it is) | clipped | normalized
 
 seed: 0
 num_seeds: 1                 # > 1: that many runs (seeds seed .. seed+num_seeds-1) in one process

@@ -8,6 +8,7 @@ and saving or restoring a run.
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -28,6 +29,7 @@ from torchrl_coach.buffer import make_correction_buffer
 from torchrl_coach.checkpoint import load_checkpoint, save_checkpoint
 from torchrl_coach.envs import TASKS, make_env, make_oracle, task_family
 from torchrl_coach.envs.metaworld import OBSERVATIONS
+from torchrl_coach.envs.oracle_action import check_oracle_action
 from torchrl_coach.models import make_human_model, make_policy
 from torchrl_coach.overlap import EnvWorker, overlapped_steps
 from torchrl_coach.teacher_transform import TeacherTransform
@@ -85,6 +87,10 @@ def validate_config(cfg: DictConfig) -> None:
             problems.append(f"teacher.tau={teacher.tau}: must be >= 0.")
         if not float(teacher.epsilon) >= 0.0:
             problems.append(f"teacher.epsilon={teacher.epsilon}: must be >= 0.")
+        try:
+            check_oracle_action(teacher.get("oracle_action", "raw"))
+        except ValueError as err:
+            problems.append(str(err))
     for name in ("policy_lr", "human_model_lr"):
         if not float(cfg[name]) > 0:
             problems.append(f"{name}={cfg[name]}: must be > 0.")
@@ -126,8 +132,13 @@ def base_env_factory(cfg: DictConfig, seed: int, **extra: Any) -> partial:
 
 
 def make_simulated_teacher(cfg: DictConfig, seed: int | list[int]) -> SimulatedTeacher:
+    oracle_action = str(cfg.teacher.get("oracle_action", "raw"))
+    logging.getLogger(__name__).info(
+        "simulated teacher: teacher.oracle_action=%s, alpha=%s, tau=%s, epsilon=%s",
+        *(oracle_action, cfg.teacher.alpha, cfg.teacher.tau, cfg.teacher.epsilon),
+    )
     return SimulatedTeacher(
-        make_oracle(cfg.env.name),
+        make_oracle(cfg.env.name, oracle_action=oracle_action),
         alpha=float(cfg.teacher.alpha),
         tau=float(cfg.teacher.tau),
         epsilon=float(cfg.teacher.epsilon),

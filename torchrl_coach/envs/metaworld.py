@@ -22,6 +22,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.envs import EnvBase
 
+from torchrl_coach.envs.oracle_action import check_oracle_action, shape_oracle_action
 from torchrl_coach.envs.specs import set_task_specs
 from torchrl_coach.teachers import Oracle
 
@@ -164,14 +165,23 @@ class MetaWorldEnv(EnvBase):
 
 
 class MetaWorldOracle(Oracle):
-    """Meta-World's scripted policy for a task, read from ``"state"``."""
+    """Meta-World's scripted policy for a task, read from ``"state"``.
 
-    def __init__(self, task: str, state_key: str = "state") -> None:
+    Args:
+        task: the task (as :class:`MetaWorldEnv` accepts it).
+        state_key: where the full Meta-World observation is.
+        oracle_action: ``"raw"`` (the scripted policy's command as it is, often far beyond
+            ``[-1, 1]``: the thesis' teacher), ``"clipped"`` or ``"normalized"``; see
+            :mod:`torchrl_coach.envs.oracle_action`.
+    """
+
+    def __init__(self, task: str, state_key: str = "state", oracle_action: str = "raw") -> None:
         import metaworld.policies as policies
 
         self.task = canonical_task(task)
         self.policy = getattr(policies, METAWORLD_TASKS[self.task][1])()
         self.state_key = state_key
+        self.oracle_action = check_oracle_action(oracle_action)
 
     def action(self, tensordict: TensorDictBase) -> torch.Tensor:
         state = tensordict.get(self.state_key).detach().cpu().numpy()
@@ -181,9 +191,8 @@ class MetaWorldOracle(Oracle):
             flat = state.reshape(-1, state.shape[-1])
             actions = np.stack([self.policy.get_action(s) for s in flat])
             actions = actions.reshape(*state.shape[:-1], -1)
-        # Meta-World's policies may command beyond the action bounds; the
-        # teacher compares against what the agent could actually do.
-        return torch.from_numpy(np.clip(actions, -1.0, 1.0).astype(np.float32))
+        actions = shape_oracle_action(actions, self.oracle_action)
+        return torch.from_numpy(actions.astype(np.float32))
 
 
 def canonical_task(task: str) -> str:

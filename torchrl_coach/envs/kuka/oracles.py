@@ -32,6 +32,7 @@ from torchrl_coach.envs.kuka.env import (
     wrap_quarter_turn,
 )
 from torchrl_coach.envs.kuka.model import BOX_HALF, PARK_SLOT_Y, PUSHER_RADIUS
+from torchrl_coach.envs.oracle_action import check_oracle_action, shape_oracle_action
 from torchrl_coach.teachers import Oracle
 
 _S = STATE_INDEX
@@ -136,13 +137,26 @@ def _step_towards(ee: np.ndarray, target: np.ndarray, max_step: float) -> np.nda
 
 
 class _KukaOracle(Oracle):
-    """Shared plumbing: read the state, compute a pusher target, turn it into an action."""
+    """Shared plumbing: read the state, compute a pusher target, turn it into an action.
 
-    def __init__(self, action_scale: float = ACTION_SCALE, state_key: str = "state") -> None:
+    ``oracle_action`` (``raw``, ``clipped``, ``normalized``; see
+    :mod:`torchrl_coach.envs.oracle_action`) is accepted for the same teacher setting as the
+    Meta-World oracles. :func:`pusher_target` moves at most one control step at the task's
+    speeds, at most ``ACTION_SCALE`` per axis, so with the default gains and ``action_scale`` the
+    command lies in ``[-1, 1]`` and the three settings compare the same action (to rounding).
+    """
+
+    def __init__(
+        self,
+        action_scale: float = ACTION_SCALE,
+        state_key: str = "state",
+        oracle_action: str = "raw",
+    ) -> None:
         if not action_scale > 0.0:
             raise ValueError(f"action_scale must be > 0, got {action_scale}.")
         self.action_scale = float(action_scale)
         self.state_key = state_key
+        self.oracle_action = check_oracle_action(oracle_action)
         self.gains = PusherGains()
 
     def target(self, state: np.ndarray) -> np.ndarray:
@@ -150,9 +164,11 @@ class _KukaOracle(Oracle):
         raise NotImplementedError
 
     def action_from_state(self, state: np.ndarray) -> np.ndarray:
-        """The action (2,) in [-1, 1] for one 13-value state."""
+        """The action (2,) for one 13-value state, shaped as ``oracle_action`` says."""
         ee = state[[_S["ee_x"], _S["ee_y"]]]
-        return np.clip((self.target(state) - ee) / self.action_scale, -1.0, 1.0)
+        return shape_oracle_action(
+            (self.target(state) - ee) / self.action_scale, self.oracle_action
+        )
 
     def action(self, tensordict: TensorDictBase) -> torch.Tensor:
         state = tensordict.get(self.state_key).detach().cpu().numpy()
@@ -191,10 +207,8 @@ class ParkBoxOracle(_KukaOracle):
     to the row to fit; otherwise the pusher (re)aligns it in phase 1.
     """
 
-    def __init__(self, action_scale: float = ACTION_SCALE, state_key: str = "state") -> None:
-        super().__init__(action_scale, state_key)
-        cfg = TASK_CONFIGS["kuka-park-box"]
-        self.row_start = np.array([cfg.box_center[0], PARK_SLOT_Y])
+    #: Where phase 1 pushes the box: the start column, on the slot's row.
+    row_start = np.array([TASK_CONFIGS["kuka-park-box"].box_center[0], PARK_SLOT_Y])
 
     def phase(self, state: np.ndarray) -> int:
         """1 (push towards the slot's row) or 2 (push into the slot)."""
