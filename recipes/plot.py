@@ -25,11 +25,6 @@ pairs (solid BD-COACH, dotted D-COACH) per condition.
 from __future__ import annotations
 
 import argparse
-import csv
-import functools
-import math
-from collections import defaultdict
-from dataclasses import dataclass
 from pathlib import Path
 
 import matplotlib
@@ -38,37 +33,17 @@ matplotlib.use("Agg")  # files only: no display needed
 import matplotlib.pyplot as plt  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
-from torchrl_coach.tracking import LOG_SUBDIR, read_scalars  # noqa: E402
-
-# One read per run and prefix: the success table, the corrections table and the final
-# table all read a run's "eval/" scalars (the returned tables are only read, never changed).
-scalars = functools.cache(read_scalars)
+from torchrl_coach.results import (  # noqa: E402
+    aggregate,
+    find_runs,
+    run_config,
+    write_csv,
+    write_final,
+)
+from torchrl_coach.tracking import LOG_SUBDIR  # noqa: E402
 
 STYLE = {"bd_coach": "-", "d_coach": ":"}
 LABEL = {"bd_coach": "BD-COACH", "d_coach": "D-COACH"}
-
-
-@dataclass(frozen=True, order=True)
-class Group:
-    task: str
-    method: str
-    condition: str
-
-
-def find_runs(roots: list[Path]) -> list[Path]:
-    runs = set()
-    for root in roots:
-        for scalars in root.rglob(f"{LOG_SUBDIR}/scalars"):
-            runs.add(scalars.parent.parent)
-    return sorted(runs)
-
-
-@functools.cache  # each figure reads a run's config several times
-def run_config(run: Path):
-    for folder in (run, *run.parents):
-        if (folder / "config.yaml").is_file():
-            return OmegaConf.load(folder / "config.yaml")
-    raise FileNotFoundError(f"no config.yaml at or above {run}")
 
 
 def parse_select(text: str) -> dict[str, str]:
@@ -105,36 +80,6 @@ def matches(run: Path, selects: list[dict[str, str]]) -> bool:
         if ok:
             return True
     return False
-
-
-def group_of(run: Path) -> Group:
-    cfg = run_config(run)
-    condition = f"e={cfg.error_magnitude}, K={cfg.buffer_size}"
-    if not str(cfg.env.name).startswith("kuka"):
-        condition += f", {cfg.observation}"
-    return Group(str(cfg.env.name), str(cfg.method.name), condition)
-
-
-def mean_std(values: list[float]) -> tuple[float, float]:
-    m = sum(values) / len(values)
-    var = sum((v - m) ** 2 for v in values) / len(values)
-    return m, math.sqrt(var)
-
-
-def aggregate(runs: list[Path], prefix: str, metric: str, x: str | None = None):
-    """``{group: [(x, mean, std, n), ...]}`` over the runs of each group."""
-    per_group: dict[Group, dict[float, list[float]]] = defaultdict(lambda: defaultdict(list))
-    for run in runs:
-        table = scalars(run, prefix=prefix)
-        group = group_of(run)
-        for step, row in table.items():
-            if metric in row:
-                key = row[x] if x else step
-                per_group[group][key].append(row[metric])
-    return {
-        g: [(k, *mean_std(v), len(v)) for k, v in sorted(points.items())]
-        for g, points in per_group.items()
-    }
 
 
 def moving_average(values: list[float], window: int) -> list[float]:
@@ -179,78 +124,6 @@ def draw(curves, ylabel: str, xlabel: str, scale: float, path: Path, smooth: int
     for suffix in (".png", ".pdf"):
         fig.savefig(path.with_name(path.name + suffix), dpi=130)
     plt.close(fig)
-
-
-def write_csv(curves, path: Path) -> None:
-    with path.open("w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(["task", "method", "condition", "step", "mean", "std", "seeds"])
-        for g, points in sorted(curves.items(), key=lambda kv: (kv[0].task, kv[0].method)):
-            for step, m, s, n in points:
-                writer.writerow(
-                    [g.task, g.method, g.condition, int(step), f"{m:.4f}", f"{s:.4f}", n]
-                )
-
-
-def per_seed_final(runs: list[Path], last: int = 5) -> dict[Group, list[dict[str, float]]]:
-    """Per group, one entry per seed: its last evaluation and its mean over the last ``last``."""
-    out: dict[Group, list[dict[str, float]]] = defaultdict(list)
-    for run in runs:
-        table = scalars(run, prefix="eval/")
-        steps = sorted(s for s, row in table.items() if "success_rate" in row)
-        if not steps:
-            continue
-        curve = [table[s]["success_rate"] for s in steps]
-        tail = curve[-last:]
-        corrections = [table[s].get("cumulative_corrections") for s in steps]
-        out[group_of(run)].append(
-            {
-                "step": steps[-1],
-                "final": table[steps[-1]]["success_rate"],
-                "last": sum(tail) / len(tail),
-                "all": sum(curve) / len(curve),
-                "corrections": corrections[-1] if corrections[-1] is not None else math.nan,
-            }
-        )
-    return out
-
-
-FINAL_COLUMNS = [
-    "task", "method", "condition", "seeds", "final_step",
-    "final_success_mean", "final_success_std", "last5_success_mean", "last5_success_std",
-    "all_evals_success_mean", "corrections_mean", "corrections_std",
-]  # fmt: skip
-
-
-def write_final(runs: list[Path], path: Path) -> list[dict[str, str]]:
-    """``<out>_final.csv``; returns its rows."""
-    rows = []
-    for g, seeds in sorted(per_seed_final(runs).items()):
-        final_m, final_s = mean_std([s["final"] for s in seeds])
-        last_m, last_s = mean_std([s["last"] for s in seeds])
-        all_m, _ = mean_std([s["all"] for s in seeds])
-        corr_m, corr_s = mean_std([s["corrections"] for s in seeds])
-        rows.append(
-            {
-                "task": g.task,
-                "method": g.method,
-                "condition": g.condition,
-                "seeds": str(len(seeds)),
-                "final_step": str(int(min(s["step"] for s in seeds))),
-                "final_success_mean": f"{final_m:.4f}",
-                "final_success_std": f"{final_s:.4f}",
-                "last5_success_mean": f"{last_m:.4f}",
-                "last5_success_std": f"{last_s:.4f}",
-                "all_evals_success_mean": f"{all_m:.4f}",
-                "corrections_mean": f"{corr_m:.1f}",
-                "corrections_std": f"{corr_s:.1f}",
-            }
-        )
-    with path.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=FINAL_COLUMNS)
-        writer.writeheader()
-        writer.writerows(rows)
-    return rows
 
 
 def markdown_table(rows: list[dict[str, str]]) -> str:

@@ -12,12 +12,14 @@ W&B with ``logger=wandb``). The final networks are saved in ``models.pt``.
 
 from __future__ import annotations
 
+import logging
 import time
 from pathlib import Path
 
 import hydra
 import torch
 from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
@@ -30,11 +32,13 @@ from torchrl_coach.experiment import (
     save_run_state,
     validate_config,
 )
+from torchrl_coach.grid import grid_cell
 from torchrl_coach.teachers import SimulatedTeacher
 from torchrl_coach.tracking import finish, log_metrics, make_loggers
 from torchrl_coach.video import check_video_config, make_eval_video
 
 RESUMABLE_OVERRIDES = ("total_steps", "progress", "eval_interval", "checkpoint")
+log = logging.getLogger(__name__)
 
 
 def resumed_config(cfg: DictConfig) -> DictConfig:
@@ -42,8 +46,12 @@ def resumed_config(cfg: DictConfig) -> DictConfig:
     path = Path(cfg.resume) / "config.yaml"
     if not path.is_file():
         raise ValueError(f"resume={cfg.resume}: no config.yaml there; is it a run folder?")
+    started = OmegaConf.load(path)
+    teacher = started.get("teacher") or {}
+    if teacher.get("kind") == "simulated" and "oracle_action" not in teacher:
+        started.teacher.oracle_action = "clipped"  # what ran before the setting existed
     # Merged over today's defaults: keys added since the run started keep their defaults.
-    saved = OmegaConf.merge(cfg, OmegaConf.load(path))
+    saved = OmegaConf.merge(cfg, started)
     for override in HydraConfig.get().overrides.task:
         key, _, _ = override.partition("=")
         if key in RESUMABLE_OVERRIDES:
@@ -54,6 +62,14 @@ def resumed_config(cfg: DictConfig) -> DictConfig:
 
 @hydra.main(config_path="../configs", config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
+    hydra_cfg = HydraConfig.get()
+    cell = grid_cell(cfg, hydra_cfg.runtime.output_dir, multirun=hydra_cfg.mode == RunMode.MULTIRUN)
+    if cell is not None:  # a cell of a resumable grid (torchrl_coach/grid.py)
+        if cell.published() or cell.finished():
+            log.info("grid cell %s: already done, skipped", cell.name)
+            return {"skipped": cell.name}
+        if cell.started():
+            cfg.resume = str(cell.run_dir)
     if cfg.resume:
         cfg = resumed_config(cfg)
     validate_config(cfg)  # bad input fails here, before anything is built

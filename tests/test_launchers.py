@@ -67,9 +67,9 @@ def check_both_jobs(sweep_dir: Path) -> None:
 
 
 TASKS = "plate_slide,drawer_open,button_press_topdown"
-GRIDS = {  # figure -> (the swept key, its values), besides env and method
-    "fig5_1": ("error_magnitude", "0.01,0.1,1.0"),
-    "fig5_2": ("buffer_size", "3000,15000,30000"),
+GRIDS = {  # figure -> (the swept key, its values, the cell shared with the others first)
+    "fig5_1": ("error_magnitude", "0.1,0.01,1.0"),
+    "fig5_2": ("buffer_size", "15000,3000,30000"),
     "fig5_3": ("observation", "relative,absolute"),
 }
 
@@ -84,8 +84,12 @@ def test_figure_configs_sweep_the_thesis_grid(figure):
             "method": "bd_coach,d_coach",
             key: values,
         }
+        assert next(iter(cfg.hydra.sweeper.params)) == key  # outermost: its first value first
         assert (cfg.num_seeds, cfg.total_steps, cfg.eval_episodes) == (20, 75000, 5)
         assert (cfg.teacher.alpha, cfg.teacher.tau) == (0.9, 1.5e-5)
+        assert cfg.teacher.oracle_action == "raw"  # the thesis' teacher
+        # one fixed sweep dir for the three figures, whose common cells thus coincide
+        assert cfg.hydra.sweep.dir == "multirun/chapter5" and cfg.grid.figure == figure
         fixed = {"fig5_1": ("buffer_size", 15000), "fig5_2": ("error_magnitude", 0.1)}
         if figure in fixed:
             assert cfg[fixed[figure][0]] == fixed[figure][1]

@@ -5,7 +5,7 @@
 #
 #   python recipes/train.py -m +experiment=fig5_1
 #   python recipes/train.py -m +experiment=fig5_1 hydra/launcher=joblib hydra.launcher.n_jobs=4
-#   python recipes/plot.py multirun/fig5_1/<date> --out figures/fig5_1
+#   python recipes/plot.py multirun/chapter5 --select <its cells> --out figures/fig5_1  (docs/results.md)
 #
 # Fixed K = 15000. The thesis states the three K values (3000, 15000, 30000) but not which one
 # Figure 5.1 holds fixed (that sits in the figure, not in its text); 15000 is the middle one,
@@ -23,13 +23,21 @@ teacher:                     # the simulated teacher of section 4.1.5: P_h = 0.9
   alpha: 0.9
   tau: 1.5e-5
   epsilon: 0.1
+  oracle_action: raw         # the oracle's command as it is (section 4.1.5); clipped: the ablation
+
+grid:                        # a resumable grid (torchrl_coach/grid.py): finished cells are skipped,
+  figure: fig5_1              # a stopped one continues from its checkpoint, and each cell's
+  results_dir: results/grid  # aggregate goes to <results_dir>/<figure>/<task>/<method>/<cell>.csv
 
 hydra:
+  callbacks:
+    publish_cell:            # writes a finished cell's aggregate (at the end of each job)
+      _target_: torchrl_coach.grid.PublishCell
   sweeper:
-    params:
+    params:                  # jobs run in this order: the first value of error_magnitude first
+      error_magnitude: 0.1,0.01,1.0
       env: plate_slide,drawer_open,button_press_topdown
       method: bd_coach,d_coach
-      error_magnitude: 0.01,0.1,1.0
-  sweep:
-    dir: multirun/fig5_1/${now:%Y-%m-%d_%H-%M-%S}
-    subdir: ${env.name}/${method.name}/e${error_magnitude}_K${buffer_size}_${observation}
+  sweep:                     # no timestamp: the three figures share their common cells
+    dir: multirun/chapter5
+    subdir: ${env.name}/${method.name}/e${error_magnitude}_K${buffer_size}_${observation}_${teacher.oracle_action}_seed${seed}_n${num_seeds}

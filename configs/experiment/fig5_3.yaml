@@ -4,7 +4,7 @@
 # tasks; 12 jobs, each training num_seeds seeds in one process (torchrl_coach/vectorized.py).
 #
 #   python recipes/train.py -m +experiment=fig5_3
-#   python recipes/plot.py multirun/fig5_3/<date> --out figures/fig5_3
+#   python recipes/plot.py multirun/chapter5 --select <its cells> --out figures/fig5_3  (docs/results.md)
 #
 # The best (e, K) per method, read from the fig5_1 / fig5_2 runs made here (5 seeds each,
 # docs/results.md): on plate-slide every cell of both methods ends at 100% and the mean success
@@ -32,13 +32,21 @@ teacher:                     # the simulated teacher of section 4.1.5: P_h = 0.9
   alpha: 0.9
   tau: 1.5e-5
   epsilon: 0.1
+  oracle_action: raw         # the oracle's command as it is (section 4.1.5); clipped: the ablation
+
+grid:                        # a resumable grid (torchrl_coach/grid.py): finished cells are skipped,
+  figure: fig5_3              # a stopped one continues from its checkpoint, and each cell's
+  results_dir: results/grid  # aggregate goes to <results_dir>/<figure>/<task>/<method>/<cell>.csv
 
 hydra:
+  callbacks:
+    publish_cell:            # writes a finished cell's aggregate (at the end of each job)
+      _target_: torchrl_coach.grid.PublishCell
   sweeper:
-    params:
+    params:                  # jobs run in this order: the first value of observation first
+      observation: relative,absolute
       env: plate_slide,drawer_open,button_press_topdown
       method: bd_coach,d_coach
-      observation: relative,absolute
-  sweep:
-    dir: multirun/fig5_3/${now:%Y-%m-%d_%H-%M-%S}
-    subdir: ${env.name}/${method.name}/e${error_magnitude}_K${buffer_size}_${observation}
+  sweep:                     # no timestamp: the three figures share their common cells
+    dir: multirun/chapter5
+    subdir: ${env.name}/${method.name}/e${error_magnitude}_K${buffer_size}_${observation}_${teacher.oracle_action}_seed${seed}_n${num_seeds}

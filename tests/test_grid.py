@@ -1,0 +1,113 @@
+"""The resumable chapter-5 grid: a fixed sweep dir, finished cells skipped, stopped ones resumed."""
+
+from __future__ import annotations
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from omegaconf import OmegaConf
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = [
+    "env=plate_slide",
+    "method=bd_coach",
+    "num_seeds=2",
+    "eval_interval=100",
+    "eval_episodes=1",
+    "env.max_episode_steps=50",
+    "progress=false",
+]
+
+
+def grid_command(tmp: Path, *overrides: str) -> list[str]:
+    return [
+        sys.executable,
+        str(ROOT / "recipes" / "train.py"),
+        "-m",
+        "+experiment=fig5_1",
+        *TINY,
+        f"hydra.sweep.dir={tmp / 'multirun'}",
+        f"grid.results_dir={tmp / 'results'}",
+        *overrides,
+    ]
+
+
+def run(cmd: list[str]) -> subprocess.CompletedProcess:
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "osmesa")}
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=env)
+
+
+def rows(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+CELL = "e{e}_K15000_relative_raw_seed0_n2"
+
+
+def test_grid_publishes_each_cell_and_skips_finished_ones(tmp_path):
+    cmd = grid_command(tmp_path, "error_magnitude=0.1,1.0", "total_steps=200")
+    first = run(cmd)
+    assert first.returncode == 0, first.stderr[-3000:]
+    published = tmp_path / "results" / "fig5_1" / "plate-slide" / "bd_coach"
+    for e in ("0.1", "1.0"):
+        cell = CELL.format(e=e)
+        curves = rows(published / f"{cell}.csv")
+        by_curve = {c: [r for r in curves if r["curve"] == c] for c in {r["curve"] for r in curves}}
+        assert set(by_curve) == {"success_rate", "cumulative_corrections", "feedback_rate"}
+        assert [int(r["step"]) for r in by_curve["success_rate"]] == [100, 200]
+        assert {r["seeds"] for r in curves} == {"2"}
+        assert {r["condition"] for r in curves} == {f"e={e}, K=15000, relative, raw oracle"}
+        seeds = rows(published / f"{cell}_seeds.csv")
+        assert sorted((int(r["seed"]), int(r["step"])) for r in seeds) == [
+            (0, 100), (0, 200), (1, 100), (1, 200),
+        ]  # fmt: skip
+        # the published mean is the mean of the seeds' corrections
+        last = [float(r["cumulative_corrections"]) for r in seeds if r["step"] == "200"]
+        mean = float(by_curve["cumulative_corrections"][-1]["mean"])
+        assert abs(mean - sum(last) / 2) <= 5e-5  # written with 4 decimals
+        assert rows(published / f"{cell}_final.csv")[0]["seeds"] == "2"
+        settings = OmegaConf.load(published / f"{cell}.yaml")
+        assert settings.teacher.oracle_action == "raw" and "hydra" not in settings
+    summary = tmp_path / "multirun" / "plate-slide" / "bd_coach" / CELL.format(e="0.1")
+    before = (summary / "summary.csv").stat().st_mtime_ns
+
+    again = run(cmd)
+    assert again.returncode == 0, again.stderr[-3000:]
+    log = again.stdout + again.stderr
+    assert log.count("already done, skipped") == 2, log[-3000:]
+    assert (summary / "summary.csv").stat().st_mtime_ns == before
+
+    # a cell folder made with other settings is refused, naming them
+    other = run(grid_command(tmp_path, "error_magnitude=0.1", "total_steps=200", "eval_episodes=2"))
+    assert other.returncode != 0
+    assert "eval_episodes: 1 there, 2 now" in other.stderr
+
+
+def test_a_stopped_grid_cell_continues_from_its_checkpoint(tmp_path):
+    cmd = grid_command(tmp_path, "error_magnitude=0.1", "total_steps=600")
+    cell = tmp_path / "multirun" / "plate-slide" / "bd_coach" / CELL.format(e="0.1")
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 600
+        while not (cell / "checkpoint.pt").is_file() and proc.poll() is None:
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.wait()
+    steps = [int(r["step"]) for r in rows(cell / "aggregate.csv")]
+    assert steps and steps[-1] < 600, f"the cell finished before it could be stopped: {steps}"
+    assert not (tmp_path / "results").exists()  # nothing published for an unfinished cell
+
+    resumed = run(cmd)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert "already done" not in resumed.stdout + resumed.stderr
+    assert [int(r["step"]) for r in rows(cell / "aggregate.csv")] == list(range(100, 601, 100))
+    seeds = rows(tmp_path / "results/fig5_1/plate-slide/bd_coach" / f"{cell.name}_seeds.csv")
+    assert len(seeds) == 2 * 6

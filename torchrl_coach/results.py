@@ -1,0 +1,171 @@
+"""Tables of results from run folders: the numbers behind the figures and ``results/``.
+
+``recipes/plot.py`` draws the figures from these tables; :mod:`torchrl_coach.grid` writes a
+grid cell's tables into ``results/`` as the cell finishes. A run is a folder with
+``logs/scalars`` (a single run, or a seed of a many-seed run); its settings are read from the
+nearest ``config.yaml`` at or above it.
+"""
+
+from __future__ import annotations
+
+import csv
+import functools
+import math
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+
+from omegaconf import DictConfig, OmegaConf
+
+from torchrl_coach.tracking import LOG_SUBDIR, read_scalars
+
+# One read per run and prefix: the success table, the corrections table and the final
+# table all read a run's "eval/" scalars (the returned tables are only read, never changed).
+scalars = functools.cache(read_scalars)
+
+
+def oracle_action_of(cfg: DictConfig) -> str | None:
+    """The run's ``teacher.oracle_action`` (None without a simulated teacher).
+
+    Runs saved before the setting existed compared the clipped oracle.
+    """
+    teacher = cfg.get("teacher") or {}
+    if teacher.get("kind") != "simulated":
+        return None
+    return str(teacher.get("oracle_action", "clipped"))
+
+
+@dataclass(frozen=True, order=True)
+class Group:
+    task: str
+    method: str
+    condition: str
+
+
+def find_runs(roots: list[Path]) -> list[Path]:
+    runs = set()
+    for root in roots:
+        for scalars in root.rglob(f"{LOG_SUBDIR}/scalars"):
+            runs.add(scalars.parent.parent)
+    return sorted(runs)
+
+
+@functools.cache  # each figure reads a run's config several times
+def run_config(run: Path) -> DictConfig:
+    for folder in (run, *run.parents):
+        if (folder / "config.yaml").is_file():
+            return OmegaConf.load(folder / "config.yaml")
+    raise FileNotFoundError(f"no config.yaml at or above {run}")
+
+
+def group_of(run: Path) -> Group:
+    cfg = run_config(run)
+    condition = f"e={cfg.error_magnitude}, K={cfg.buffer_size}"
+    if not str(cfg.env.name).startswith("kuka"):
+        condition += f", {cfg.observation}"
+    oracle_action = oracle_action_of(cfg)
+    if oracle_action is not None:  # runs of different teachers never share a curve
+        condition += f", {oracle_action} oracle"
+    return Group(str(cfg.env.name), str(cfg.method.name), condition)
+
+
+def mean_std(values: list[float]) -> tuple[float, float]:
+    m = sum(values) / len(values)
+    var = sum((v - m) ** 2 for v in values) / len(values)
+    return m, math.sqrt(var)
+
+
+def aggregate(runs: list[Path], prefix: str, metric: str, x: str | None = None):
+    """``{group: [(x, mean, std, n), ...]}`` over the runs of each group."""
+    per_group: dict[Group, dict[float, list[float]]] = defaultdict(lambda: defaultdict(list))
+    for run in runs:
+        table = scalars(run, prefix=prefix)
+        group = group_of(run)
+        for step, row in table.items():
+            if metric in row:
+                key = row[x] if x else step
+                per_group[group][key].append(row[metric])
+    return {
+        g: [(k, *mean_std(v), len(v)) for k, v in sorted(points.items())]
+        for g, points in per_group.items()
+    }
+
+
+CURVE_COLUMNS = ["task", "method", "condition", "step", "mean", "std", "seeds"]
+
+
+def curve_rows(curves) -> list[list]:
+    """:func:`aggregate`'s curves as rows of :data:`CURVE_COLUMNS`, by task and method."""
+    rows = []
+    for g, points in sorted(curves.items(), key=lambda kv: (kv[0].task, kv[0].method)):
+        for step, m, s, n in points:
+            rows.append([g.task, g.method, g.condition, int(step), f"{m:.4f}", f"{s:.4f}", n])
+    return rows
+
+
+def write_csv(curves, path: Path) -> None:
+    with path.open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(CURVE_COLUMNS)
+        writer.writerows(curve_rows(curves))
+
+
+def per_seed_final(runs: list[Path], last: int = 5) -> dict[Group, list[dict[str, float]]]:
+    """Per group, one entry per seed: its last evaluation and its mean over the last ``last``."""
+    out: dict[Group, list[dict[str, float]]] = defaultdict(list)
+    for run in runs:
+        table = scalars(run, prefix="eval/")
+        steps = sorted(s for s, row in table.items() if "success_rate" in row)
+        if not steps:
+            continue
+        curve = [table[s]["success_rate"] for s in steps]
+        tail = curve[-last:]
+        corrections = [table[s].get("cumulative_corrections") for s in steps]
+        out[group_of(run)].append(
+            {
+                "step": steps[-1],
+                "final": table[steps[-1]]["success_rate"],
+                "last": sum(tail) / len(tail),
+                "all": sum(curve) / len(curve),
+                "corrections": corrections[-1] if corrections[-1] is not None else math.nan,
+            }
+        )
+    return out
+
+
+FINAL_COLUMNS = [
+    "task", "method", "condition", "seeds", "final_step",
+    "final_success_mean", "final_success_std", "last5_success_mean", "last5_success_std",
+    "all_evals_success_mean", "corrections_mean", "corrections_std",
+]  # fmt: skip
+
+
+def write_final(runs: list[Path], path: Path) -> list[dict[str, str]]:
+    """``<out>_final.csv``; returns its rows."""
+    rows = []
+    for g, seeds in sorted(per_seed_final(runs).items()):
+        final_m, final_s = mean_std([s["final"] for s in seeds])
+        last_m, last_s = mean_std([s["last"] for s in seeds])
+        all_m, _ = mean_std([s["all"] for s in seeds])
+        corr_m, corr_s = mean_std([s["corrections"] for s in seeds])
+        rows.append(
+            {
+                "task": g.task,
+                "method": g.method,
+                "condition": g.condition,
+                "seeds": str(len(seeds)),
+                "final_step": str(int(min(s["step"] for s in seeds))),
+                "final_success_mean": f"{final_m:.4f}",
+                "final_success_std": f"{final_s:.4f}",
+                "last5_success_mean": f"{last_m:.4f}",
+                "last5_success_std": f"{last_s:.4f}",
+                "all_evals_success_mean": f"{all_m:.4f}",
+                "corrections_mean": f"{corr_m:.1f}",
+                "corrections_std": f"{corr_s:.1f}",
+            }
+        )
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=FINAL_COLUMNS)
+        writer.writeheader()
+        writer.writerows(rows)
+    return rows
