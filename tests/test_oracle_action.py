@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +18,8 @@ from torchrl_coach.envs.oracle_action import ORACLE_ACTIONS, shape_oracle_action
 from torchrl_coach.experiment import TrainingSteps, build_run, validate_config
 from torchrl_coach.teachers import SimulatedTeacher
 
-CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = ROOT / "configs"
 
 EPSILON = 0.1
 
@@ -176,3 +179,25 @@ def test_feedback_rate_follows_p_h_under_the_raw_teacher():
         f"at {on_raw:.1%} (raw) / {on_clipped:.1%} (clipped) of the steps"
     )
     assert c_raw > c_clipped
+
+
+def test_a_run_saved_before_the_setting_resumes_with_the_clipped_oracle(tmp_path):
+    def train(run_dir, *overrides):
+        cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), f"hydra.run.dir={run_dir}"]
+        proc = subprocess.run(
+            [*cmd, "progress=false", "method=d_coach", *overrides],
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        return proc.stdout + proc.stderr
+
+    run_dir = tmp_path / "run"
+    assert "teacher.oracle_action=raw" in train(run_dir, "total_steps=200", "eval_interval=100")
+    config = run_dir / "config.yaml"
+    old = config.read_text().replace("  oracle_action: raw\n", "")  # as such runs saved it
+    assert "oracle_action" not in old
+    config.write_text(old)
+    log = train(tmp_path / "hydra", f"resume={run_dir}", "total_steps=300")
+    assert "teacher.oracle_action=clipped" in log
