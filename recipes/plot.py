@@ -4,7 +4,8 @@
 
 Finds every run under the given folders (a folder with ``logs/scalars``; the
 settings are read from the nearest ``config.yaml``), groups the runs by task,
-method and condition (error magnitude, buffer size, observation) and draws:
+method and condition (error magnitude, buffer size, observation, the simulated teacher's
+``teacher.oracle_action``) and draws:
 
 * ``<out>_success.png/.pdf``: success rate against time step, the mean across
   seeds with a band of one standard deviation, one panel per task, BD-COACH
@@ -36,6 +37,7 @@ from omegaconf import OmegaConf  # noqa: E402
 from torchrl_coach.results import (  # noqa: E402
     aggregate,
     find_runs,
+    oracle_action_of,
     run_config,
     write_csv,
     write_final,
@@ -76,7 +78,9 @@ def matches(run: Path, selects: list[dict[str, str]]) -> bool:
         ok = True
         for key, wanted in select.items():
             path = f"{key}.name" if key in ("method", "env") else key
-            ok &= _same(OmegaConf.select(cfg, path), wanted)
+            # runs saved before teacher.oracle_action existed ran the clipped oracle
+            value = oracle_action_of(cfg) if key == "teacher.oracle_action" else None
+            ok &= _same(value or OmegaConf.select(cfg, path), wanted)
         if ok:
             return True
     return False

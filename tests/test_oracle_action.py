@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import math
 import subprocess
 import sys
@@ -201,3 +202,28 @@ def test_a_run_saved_before_the_setting_resumes_with_the_clipped_oracle(tmp_path
     config.write_text(old)
     log = train(tmp_path / "hydra", f"resume={run_dir}", "total_steps=300")
     assert "teacher.oracle_action=clipped" in log
+
+
+def test_plot_keeps_the_teachers_apart(tmp_path):
+    from test_plot import fake_run
+
+    fake_run(tmp_path / "runs" / "raw", "bd_coach", [0.2, 0.6])
+    fake_run(tmp_path / "runs" / "old", "bd_coach", [0.0, 0.4])
+    config = tmp_path / "runs" / "old" / "config.yaml"  # saved before the setting existed
+    config.write_text(config.read_text().replace("  oracle_action: raw\n", ""))
+    plot = [sys.executable, str(ROOT / "recipes" / "plot.py"), str(tmp_path / "runs")]
+    out = tmp_path / "fig" / "x"
+    for select, conditions in (
+        ([], {"raw", "clipped"}),
+        (["--select", "teacher.oracle_action=clipped"], {"clipped"}),
+    ):
+        proc = subprocess.run(
+            [*plot, "--out", str(out), *select], capture_output=True, text=True, timeout=120
+        )
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        with (tmp_path / "fig" / "x_final.csv").open() as f:
+            rows = list(csv.DictReader(f))
+        assert {r["condition"] for r in rows} == {
+            f"e=0.1, K=15000, relative, {c} oracle" for c in conditions
+        }
+        assert all(r["seeds"] == "1" for r in rows)
