@@ -174,7 +174,7 @@ def test_plot_draws_the_same_tables_from_the_wandb_run(trained, tmp_path):
             for s in ("success", "corrections", "final")
         }
     assert outputs["csv"] == outputs["wandb"]
-    assert 'plate-slide,bd_coach,"e=0.5, K=3000, relative"' in outputs["wandb"]["final"]
+    assert 'plate-slide,bd_coach,"e=0.5, K=3000, relative, raw oracle"' in outputs["wandb"]["final"]
 
 
 def test_two_seeds_in_one_process_are_two_runs_of_one_group(tmp_path):
