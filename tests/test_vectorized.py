@@ -179,8 +179,35 @@ def snapshot(vec):
     ]
 
 
+@pytest.fixture
+def float64():
+    """Both paths in float64 (see the tolerance below); the default dtype is restored after."""
+    before = torch.get_default_dtype()
+    torch.set_default_dtype(torch.float64)
+    yield
+    torch.set_default_dtype(before)
+
+
+# The vectorized and the single run do the same arithmetic in another order (a batched
+# matrix product over the stacked runs against one matrix product per run), so their
+# results differ by rounding, the size of which the CPU's kernels decide. The bound:
+# a gradient entry is a sum of at most k = 512 products (the human model's width), so
+# the two orders give it within k*u*sum|terms| (Higham, u the unit roundoff). Adam
+# divides the gradient by its running RMS, so a step of lr changes by that relative
+# difference times A = sum|terms| / |gradient| (how much the sum cancels). Over n
+# updates a weight drifts at most n * lr * k * u * A. With float64 (u = 2**-53 = 1.1e-16),
+# n <= 240 updates of one network (a single and a batch update per step, 120 steps) and
+# lr = 1e-3: n * lr * k * u = 1.4e-14 per unit of A, so WEIGHTS_ATOL = 1e-9 holds up to
+# A = 7e4 (a sum cancelling in its first 4-5 digits). In float32 (u = 6e-8) the same A
+# would give 1e-5: an Intel Xeon's kernels hit 1.3e-5 on one of 262144 weights, which is
+# why this comparison runs in float64. An error of the algorithm (another run's sample,
+# a missing or extra update) moves weights by about lr = 1e-3 per step, 1e6 times the bound.
+# The losses are means of the same sums: relative 1e-9 is the same bound.
+WEIGHTS_ATOL = 1e-9
+
+
 @pytest.mark.parametrize("method", ["bd_coach", "d_coach"])
-def test_each_run_is_the_single_run(method):
+def test_each_run_is_the_single_run(method, float64):
     plain, vec, rng = updaters(method)
     untouched_checks = 0
     for td in scripted_steps(120):
@@ -190,9 +217,12 @@ def test_each_run_is_the_single_run(method):
             torch.set_rng_state(rng[r])  # the single run samples from the global RNG
             single = updater.step(td[r])
             rng[r] = torch.get_rng_state()
+            # Exact: the schedule, and the sampled indices (the same number of draws
+            # from generators in the same state give the same indices).
             assert single["single_update"] == bool(info["single_update"][r])
             assert single["human_model_update"] == bool(info["human_model_update"][r])
             assert single["policy_batch_update"] == int(info["policy_batch_update"][r])
+            assert torch.equal(vec.buffer.generators[r].get_state(), rng[r])
         idle = ~(info["single_update"] | (info["policy_batch_update"] > 0))
         after = snapshot(vec)
         for r in idle.nonzero().squeeze(-1).tolist():  # no update: the same bits, Adam included
@@ -208,14 +238,22 @@ def test_each_run_is_the_single_run(method):
     losses = vec.pop_losses()
     for r, updater in enumerate(plain):
         assert {k: int(v[r]) for k, v in vec.counts.items()} == updater.counts
+        # Exact: the corrections each run holds (it went past K = 50: first in, first out).
+        held, want = vec.buffer.run_contents(r), updater.buffer[:]
+        assert len(want) == 50
+        for key in ("observation", "action", "feedback"):
+            assert torch.equal(held[key], want[key]), key
         for k, v in updater.pop_losses().items():
-            assert math.isclose(float(losses[k][r]), v, rel_tol=1e-4), k
+            assert math.isclose(float(losses[k][r]), v, rel_tol=1e-9), k
         for k, v in updater.policy.state_dict().items():
-            torch.testing.assert_close(vec.policy_net.state_dict(r)[k], v, atol=1e-5, rtol=1e-4)
+            assert v.dtype == torch.float64
+            torch.testing.assert_close(
+                vec.policy_net.state_dict(r)[k], v, atol=WEIGHTS_ATOL, rtol=0
+            )
         if method == "bd_coach":
             for k, v in updater.human_model.state_dict().items():
                 torch.testing.assert_close(
-                    vec.human_model_net.state_dict(r)[k], v, atol=1e-5, rtol=1e-4
+                    vec.human_model_net.state_dict(r)[k], v, atol=WEIGHTS_ATOL, rtol=0
                 )
 
 
