@@ -115,7 +115,7 @@ def test_overlapped_steps_train_exactly_as_the_collector(tmp_path):
         train(run_dir, f"overlap={overlap}", "total_steps=700", "eval_interval=350")
         evals = read_scalars(run_dir, prefix="eval/")
         episodes = read_scalars(run_dir, prefix="episode/")
-        models = torch.load(run_dir / "models.pt", weights_only=False)
+        models = torch.load(run_dir / "models.pt", weights_only=True)
         runs[overlap] = evals, episodes, models
     (evals_c, episodes_c, models_c), (evals_o, episodes_o, models_o) = runs["false"], runs["true"]
     assert list(evals_c) == [350, 700] and list(episodes_c) == list(episodes_o)

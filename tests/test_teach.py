@@ -536,3 +536,31 @@ def test_foreign_checkpoint_is_refused(saved_session, tmp_path) -> None:
     # The matching configuration resumes.
     session = build_session(make_cfg(f"resume={saved_session}"), saved_session)
     assert session.step == 6 and len(session.run.buffer) == 4
+
+
+def test_crafted_teaching_checkpoint_and_buffer_are_refused(saved_session, tmp_path) -> None:
+    import pickle
+    import shutil
+
+    from test_checkpoint import Payload, assert_armed, craft
+
+    marker = tmp_path / "ran"
+    _, meta = load_checkpoint(saved_session / CHECKPOINT_NAME)
+    run_dir = tmp_path / "crafted"
+    path = craft(run_dir / CHECKPOINT_NAME, meta, marker)
+    assert_armed(path, marker)
+    with pytest.raises(CheckpointError, match="refusing to load .*could run code"):
+        build_session(make_cfg(f"resume={run_dir}"), run_dir)
+    assert not marker.exists()
+    # The checkpoint is genuine, the buffer snapshot it names holds a pickle that runs code:
+    # TorchRL's loads unpickles prefetch.pkl, TensorDict reads *.pkl sidecars.
+    payload, _ = load_checkpoint(saved_session / CHECKPOINT_NAME)
+    for pickle_name in ("prefetch.pkl", "storage/observation/pickle.pkl"):
+        run_dir = tmp_path / pickle_name.replace("/", "_")
+        shutil.copytree(saved_session, run_dir)
+        snapshot = run_dir / "buffer" / payload["buffer_snapshot"]
+        (snapshot / pickle_name).parent.mkdir(parents=True, exist_ok=True)
+        (snapshot / pickle_name).write_bytes(pickle.dumps(Payload(marker)))
+        with pytest.raises(CheckpointError, match=r"refusing to load the buffer .*could run code"):
+            build_session(make_cfg(f"resume={run_dir}"), run_dir)
+        assert not marker.exists()

@@ -1,20 +1,41 @@
-"""Checkpoints that are never half-written and are checked before use."""
+"""Checkpoints that are never half-written, are checked before use and run no code.
+
+Every file this library writes (a run's ``checkpoint.pt`` and ``models.pt``, the
+many-seed checkpoint, a teaching session's checkpoint) goes through
+:func:`save_checkpoint` and is read back by :func:`load_checkpoint`, which
+unpickles with ``torch.load(weights_only=True)``: tensors, and dicts, lists,
+tuples, strings and numbers, nothing else. Run folders are what people share (a
+colleague's policy, a teaching session to continue); a full unpickler would run
+whatever a crafted file names. What is saved is therefore kept to those types
+(random generator states are tensors, meta and counters plain dicts).
+
+A file from elsewhere that holds other objects is refused, with the name of the
+first one. One you made yourself and trust can be rewritten in plain types::
+
+    python -m torchrl_coach.checkpoint convert path/to/checkpoint.pt
+"""
 
 from __future__ import annotations
 
+import argparse
+import io
 import os
+import pickle
+import re
 import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 FORMAT = "torchrl_coach.checkpoint/1"
+CONVERT_HINT = "python -m torchrl_coach.checkpoint convert"
 
 
 class CheckpointError(ValueError):
-    """A checkpoint that cannot be used here: unreadable, foreign or from another setup."""
+    """A checkpoint that cannot be used here: unreadable, unsafe, foreign or from another setup."""
 
 
 def save_checkpoint(path: str | Path, payload: Mapping[str, Any], meta: Mapping[str, Any]) -> Path:
@@ -40,22 +61,37 @@ def save_checkpoint(path: str | Path, payload: Mapping[str, Any], meta: Mapping[
     return path
 
 
+def _safe_load(path: Path) -> Any:
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as err:
+        found = re.search(r"GLOBAL (\S+)", str(err))
+        if found is None:  # a damaged or foreign file, not an object we refuse
+            raise CheckpointError(f"{path} is not a readable checkpoint ({err}).") from err
+        raise CheckpointError(
+            f"refusing to load {path}: it holds a Python object ({found.group(1)}), where a "
+            "torchrl_coach checkpoint holds only tensors and plain values; unpickling it "
+            "could run code. Nothing was loaded. If you wrote this file yourself and trust "
+            f"it, rewrite it in plain types with `{CONVERT_HINT} {path}`."
+        ) from None
+    except Exception as err:  # torch raises many kinds on a damaged file
+        raise CheckpointError(f"{path} is not a readable checkpoint ({err}).") from err
+
+
 def load_checkpoint(
     path: str | Path, expected_meta: Mapping[str, Any] | None = None
 ) -> tuple[dict[str, Any], dict[str, Any]]:
     """Reads a checkpoint written by :func:`save_checkpoint`: ``(payload, meta)``.
 
-    Raises :class:`CheckpointError` when the file is missing, unreadable, not a
+    Raises :class:`CheckpointError` when the file is missing, unreadable, holds
+    objects other than tensors and plain values (it is not unpickled), is not a
     checkpoint of this library, or when any entry of ``expected_meta`` differs
     from what the checkpoint was made with (another task, other dimensions).
     """
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"no checkpoint at {path}.")
-    try:
-        data = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as err:  # torch raises many kinds on a damaged file
-        raise CheckpointError(f"{path} is not a readable checkpoint ({err}).") from err
+    data = _safe_load(path)
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise CheckpointError(f"{path} is not a torchrl_coach checkpoint (format {FORMAT}).")
     meta = data["meta"]
@@ -66,3 +102,97 @@ def load_checkpoint(
                 "refusing to load it."
             )
     return data["payload"], meta
+
+
+class _NoGlobals(pickle.Unpickler):
+    """Unpickles containers and numbers only (the ``restricting globals`` recipe of the
+    ``pickle`` docs): any class or function a stream names is refused."""
+
+    def find_class(self, module: str, name: str) -> Any:
+        raise pickle.UnpicklingError(f"{module}.{name}")
+
+
+def check_buffer_snapshot(folder: str | Path) -> None:
+    """Refuses a TorchRL buffer snapshot (``buffer.dumps``) that could run code on load.
+
+    ``ReplayBuffer.loads`` unpickles ``prefetch.pkl`` with the full unpickler, and
+    TensorDict's memory-mapped loader reads ``*.pkl`` sidecars of non-tensor
+    entries. The buffers here hold tensors only and no prefetch queue, so a
+    snapshot may hold one ``prefetch.pkl`` of plain values (what TorchRL writes
+    without a queue) and no other pickle.
+    """
+    folder = Path(folder)
+    for pkl in sorted(folder.rglob("*.pkl")):
+        if pkl != folder / "prefetch.pkl":
+            raise CheckpointError(
+                f"refusing to load the buffer {folder}: {pkl.name} is a pickle, where a "
+                "corrections buffer holds only tensors; unpickling it could run code."
+            )
+        try:
+            _NoGlobals(io.BytesIO(pkl.read_bytes())).load()
+        except pickle.UnpicklingError as err:
+            raise CheckpointError(
+                f"refusing to load the buffer {folder}: {pkl.name} names a Python object "
+                f"({err}) where TorchRL writes plain values; unpickling it could run code."
+            ) from None
+        except Exception as err:
+            raise CheckpointError(f"{pkl} is not readable ({err}).") from err
+
+
+def plain(value: Any) -> Any:
+    """``value`` in the types :func:`load_checkpoint` accepts (numpy values become
+    tensors or numbers, mappings dicts, sequences lists, other objects their ``str``)."""
+    if isinstance(value, torch.Tensor | str | bytes | bool | int | float | None):
+        return value
+    if isinstance(value, torch.Generator):
+        return value.get_state()
+    if isinstance(value, np.ndarray):
+        return torch.from_numpy(value.copy())
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, Mapping):
+        return {plain(k): plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple | set):
+        return [plain(v) for v in value]
+    if hasattr(value, "state_dict"):
+        return plain(value.state_dict())
+    return str(value)
+
+
+def convert(path: str | Path) -> Path:
+    """Rewrites a trusted ``torch.save`` file as a checkpoint of plain values.
+
+    This is the one place that unpickles in full: call it only on a file you made.
+    Objects are replaced by what :func:`plain` makes of them; the result is
+    read back with :func:`load_checkpoint` before this returns.
+    """
+    path = Path(path)
+    data = torch.load(path, map_location="cpu", weights_only=False)
+    if isinstance(data, Mapping) and data.get("format") == FORMAT:
+        payload, meta = data["payload"], data["meta"]
+    else:
+        raise CheckpointError(
+            f"{path} is not a torchrl_coach checkpoint (format {FORMAT}); nothing to convert."
+        )
+    save_checkpoint(path, plain(payload), plain(meta))
+    load_checkpoint(path)
+    return path
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(
+        prog="python -m torchrl_coach.checkpoint",
+        description="Rewrite a trusted checkpoint in tensors and plain values.",
+    )
+    parser.add_argument("command", choices=["convert"])
+    parser.add_argument("paths", nargs="+", type=Path)
+    args = parser.parse_args(argv)
+    for path in args.paths:
+        try:
+            print(f"converted {convert(path)}")
+        except CheckpointError as err:
+            raise SystemExit(f"error: {err}") from None
+
+
+if __name__ == "__main__":
+    main()

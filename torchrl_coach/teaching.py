@@ -74,7 +74,12 @@ from tensordict import TensorDictBase  # noqa: E402
 from torchrl.envs import EnvBase  # noqa: E402
 from torchrl.envs.utils import step_mdp  # noqa: E402
 
-from torchrl_coach.checkpoint import CheckpointError, load_checkpoint, save_checkpoint  # noqa: E402
+from torchrl_coach.checkpoint import (  # noqa: E402
+    CheckpointError,
+    check_buffer_snapshot,
+    load_checkpoint,
+    save_checkpoint,
+)
 from torchrl_coach.experiment import Run  # noqa: E402
 from torchrl_coach.human_teachers import GamepadTeacher, HumanTeacher, KeyboardTeacher  # noqa: E402
 from torchrl_coach.tracking import log_metrics  # noqa: E402
@@ -898,6 +903,8 @@ class TeachingSession:
         snapshot = self.run_dir / BUFFER_DIR / (name or "none")
         if name is not None and not (snapshot / "buffer_metadata.json").is_file():
             raise CheckpointError(f"{self.checkpoint_path} names a missing buffer {snapshot}.")
+        if name is not None:
+            check_buffer_snapshot(snapshot)  # TorchRL's loads would unpickle what it holds
         try:
             self.run.updater.load_state_dict(payload["updater"])
             if name is not None:
