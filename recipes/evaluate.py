@@ -14,9 +14,11 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
+from torchrl_coach.cli import report_errors
 from torchrl_coach.experiment import EVAL_SEED_OFFSET, evaluate, load_policy, make_base_env
 
 
+@report_errors  # a missing or refused models.pt: one "error: ..." line
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("run_dir", type=Path, help="a run folder (holding models.pt)")
@@ -25,6 +27,8 @@ def main() -> None:
     args = parser.parse_args()
     if args.episodes < 1:
         parser.error("--episodes must be >= 1")
+    if not (args.run_dir / "config.yaml").is_file():
+        raise ValueError(f"{args.run_dir}: no config.yaml there; is it a run folder?")
     policy, _, meta = load_policy(args.run_dir)
     cfg = OmegaConf.load(args.run_dir / "config.yaml")
     seed = args.seed if args.seed is not None else int(cfg.seed) + 2 * EVAL_SEED_OFFSET

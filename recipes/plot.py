@@ -38,6 +38,7 @@ matplotlib.use("Agg")  # files only: no display needed
 import matplotlib.pyplot as plt  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
+from torchrl_coach.cli import report_errors  # noqa: E402
 from torchrl_coach.tracking import LOG_SUBDIR, read_scalars  # noqa: E402
 
 # One read per run and prefix: the success table, the corrections table and the final
@@ -271,6 +272,7 @@ def markdown_table(rows: list[dict[str, str]]) -> str:
     return "\n".join(lines)
 
 
+@report_errors  # no runs found, a bad folder: one "error: ..." line
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("roots", nargs="+", type=Path, help="folders holding run folders")

@@ -24,15 +24,16 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from torchrl_coach.experiment import save_models, validate_config
+from torchrl_coach.cli import report_errors
+from torchrl_coach.experiment import save_models
 from torchrl_coach.teaching import build_session, validate_teach_config
 from torchrl_coach.tracking import finish, make_loggers
 
 
 @hydra.main(config_path="../configs", config_name="teach", version_base="1.3")
+@report_errors  # bad input: one "error: ..." line, no traceback (HYDRA_FULL_ERROR=1 for it)
 def main(cfg: DictConfig) -> dict:
-    validate_config(cfg)  # bad input fails here, before a window opens
-    validate_teach_config(cfg)
+    validate_teach_config(cfg)  # bad input fails here, before a window opens
     torch.set_num_threads(int(cfg.num_threads))
     # A resumed session keeps writing to its own folder (checkpoint, buffer, logs).
     run_dir = Path(cfg.resume) if cfg.resume else Path(HydraConfig.get().runtime.output_dir)

@@ -21,6 +21,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
+from torchrl_coach.cli import report_errors
 from torchrl_coach.experiment import (
     TrainingSteps,
     build_run,
@@ -53,6 +54,7 @@ def resumed_config(cfg: DictConfig) -> DictConfig:
 
 
 @hydra.main(config_path="../configs", config_name="train", version_base="1.3")
+@report_errors  # bad input: one "error: ..." line, no traceback (HYDRA_FULL_ERROR=1 for it)
 def main(cfg: DictConfig) -> dict:
     if cfg.resume:
         cfg = resumed_config(cfg)

@@ -75,6 +75,7 @@ def test_crafted_models_are_refused(tmp_path):
         load_policy(tmp_path / "run")
     assert_refused(err, path, marker)
     # evaluate.py on that folder: one error line, no traceback, nothing run
+    (tmp_path / "run" / "config.yaml").write_text("seed: 0\n")
     proc = subprocess.run(
         [sys.executable, str(ROOT / "recipes" / "evaluate.py"), str(tmp_path / "run")],
         capture_output=True,
@@ -82,7 +83,7 @@ def test_crafted_models_are_refused(tmp_path):
         timeout=300,
     )
     assert proc.returncode != 0 and not marker.exists()
-    assert "refusing to load" in proc.stderr
+    assert proc.stderr.startswith("error: refusing to load") and "Traceback" not in proc.stderr
 
 
 def test_crafted_run_checkpoint_is_refused(tmp_path):

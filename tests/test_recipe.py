@@ -2,6 +2,7 @@
 
 import math
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -9,6 +10,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from torchrl_coach.cli import INPUT_ERROR
 from torchrl_coach.envs import make_env
 from torchrl_coach.experiment import evaluate, load_policy
 from torchrl_coach.tracking import read_scalars
@@ -101,9 +103,74 @@ def test_wandb_offline_run(tmp_path):
 )
 def test_bad_config_fails_before_training(tmp_path, override, message):
     proc = train(tmp_path, *override.split(), check=False)
-    assert proc.returncode != 0
+    assert proc.returncode == INPUT_ERROR
     assert message in proc.stderr, proc.stderr[-2000:]
+    # one short block: the message, no stack (HYDRA_FULL_ERROR=1 shows it)
+    assert proc.stderr.startswith("error: invalid configuration:"), proc.stderr[-2000:]
+    assert "Traceback" not in proc.stderr and len(proc.stderr.splitlines()) <= 4
     assert not (tmp_path / "logs").exists()  # nothing was started
+
+
+def test_the_stack_is_shown_with_hydra_full_error(tmp_path):
+    env = {**os.environ, "HYDRA_FULL_ERROR": "1"}
+    cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), f"hydra.run.dir={tmp_path}"]
+    proc = subprocess.run([*cmd, "seed=abc"], capture_output=True, text=True, env=env, timeout=300)
+    assert proc.returncode != 0 and "Traceback" in proc.stderr and "seed='abc'" in proc.stderr
+
+
+# Every setting of configs/train.yaml and configs/teach.yaml that has a range, with a value
+# outside it: refused by validate_config (train) or validate_teach_config (teach), naming it.
+TRAIN_SETTINGS = [
+    ("seed=abc", "seed='abc'"),
+    ("seed=-1", "seed=-1"),
+    ("num_threads=0", "num_threads=0"),
+    ("error_magnitude=[0.1,0.2,0.3]", "3 values for 4 action dimensions"),
+    ("env=kuka_push_box error_magnitude=[0.5,0.5,0.5,0.5]", "4 values for 2 action dimensions"),
+    ("error_magnitude=abc", "error_magnitude='abc'"),
+    ("error_magnitude=[]", "error_magnitude=[]"),
+    ("batch_size=0", "batch_size=0"),
+    ("batch_size=abc", "batch_size='abc'"),
+    ("buffer_sampling_rate=0", "buffer_sampling_rate=0"),
+    ("policy_lr=0", "policy_lr=0"),
+    ("human_model_lr=abc", "human_model_lr='abc'"),
+    ("policy_cells=[0]", "policy_cells=[0]"),
+    ("human_model_cells=512", "human_model_cells=512"),
+    ("teacher.alpha=abc", "teacher.alpha='abc'"),
+    ("teacher.epsilon=-0.1", "teacher.epsilon=-0.1"),
+    ("total_steps=1e5", "total_steps=100000.0"),
+    ("eval_interval=0", "eval_interval=0"),
+    ("eval_episodes=0", "eval_episodes=0"),
+    ("num_seeds=abc", "num_seeds='abc'"),
+    ("batched_env=threads", "batched_env='threads'"),
+    ("progress=maybe", "progress='maybe'"),
+    ("checkpoint=1", "checkpoint=1"),
+    ("env.max_episode_steps=0", "env.max_episode_steps=0"),
+    ("video.fps=0", "video.fps=0"),
+]
+
+
+@pytest.mark.parametrize("override, message", TRAIN_SETTINGS)
+def test_each_train_setting_is_checked(override, message):
+    from hydra import compose, initialize_config_dir
+
+    from torchrl_coach.experiment import validate_config
+    from torchrl_coach.video import check_video_config
+
+    with initialize_config_dir(str(ROOT / "configs"), version_base="1.3"):
+        cfg = compose("train", overrides=override.split())
+    with pytest.raises(ValueError, match=re.escape(message)):
+        validate_config(cfg)
+        check_video_config(cfg)
+
+
+def test_evaluate_on_a_folder_without_models(tmp_path):
+    (tmp_path / "config.yaml").write_text("seed: 0\n")
+    cmd = [sys.executable, str(ROOT / "recipes" / "evaluate.py"), str(tmp_path)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == INPUT_ERROR and "Traceback" not in proc.stderr
+    assert proc.stderr.strip() == f"error: no checkpoint at {tmp_path / 'models.pt'}."
+    proc = subprocess.run([*cmd[:2], str(tmp_path / "nothing")], capture_output=True, text=True)
+    assert proc.returncode == INPUT_ERROR and "no config.yaml there" in proc.stderr
 
 
 def test_overlapped_steps_train_exactly_as_the_collector(tmp_path):

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -564,3 +565,30 @@ def test_crafted_teaching_checkpoint_and_buffer_are_refused(saved_session, tmp_p
         with pytest.raises(CheckpointError, match=r"refusing to load the buffer .*could run code"):
             build_session(make_cfg(f"resume={run_dir}"), run_dir)
         assert not marker.exists()
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("speed=0", "speed=0"),
+        ("checkpoint_every_s=abc", "checkpoint_every_s='abc'"),
+        ("feedback_delay_steps=-1", "feedback_delay_steps=-1"),
+        ("max_wall_s=0", "max_wall_s=0"),
+        ("realtime=sometimes", "realtime='sometimes'"),
+        ("view.show_scene=2", "view.show_scene=2"),
+        ("view.render_size=[0,640]", "view.render_size=[0, 640]"),
+        ("teacher.kind=mouse", "teacher='mouse'"),
+        ("teacher=gamepad teacher.dead_zone=1.0", "teacher.dead_zone=1.0"),
+        ("eval_interval=-1", "eval_interval=-1"),
+        ("error_magnitude=[0.5,0.5,0.5]", "3 values for 2 action dimensions"),
+        ("seed=abc", "seed='abc'"),
+        ("script=/nonexistent.json", "script=/nonexistent.json"),
+        ("resume=/nonexistent", "resume=/nonexistent: no checkpoint.pt"),
+    ],
+)
+def test_each_teach_setting_is_checked(override: str, message: str) -> None:
+    from torchrl_coach.teaching import validate_teach_config
+
+    cfg = make_cfg(*override.split())
+    with pytest.raises(ValueError, match=re.escape(message)):
+        validate_teach_config(cfg)

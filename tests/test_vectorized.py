@@ -297,9 +297,17 @@ def test_seeds_match_their_plain_runs(num_seeds, method, steps):
             config(*common[:-1], f"seed={seed}"), steps
         )
         assert torch.equal(feedback[r], want_feedback)  # the teacher saw the same steps
-        # The stacked matrix products round differently from the single run's
-        # (by an ulp); the differences grow through the updates and the
-        # simulator, so the tolerance is tight early and looser later.
+        # float32 here (the recipe's dtype) and a closed loop: rounding differences in the
+        # weights change the actions, hence the simulator's states, hence the data of later
+        # updates, so no a-priori bound as for WEIGHTS_ATOL exists. The tolerances instead
+        # separate rounding from the smallest error of the algorithm, one Adam step made
+        # or missed: it moves every weight it touches by about lr = 1e-3, and an action
+        # tanh(W3 tanh(W2 tanh(W1 s))) by up to (|s|_1 + 256 + 128) * lr = 0.4. Weights:
+        # atol 1e-3 = lr (measured on an Intel Xeon: 6.4e-5). Actions: 5e-3 = 1/80 of one
+        # step (measured: 5.4e-4). The first 25 steps hold a few updates and the states
+        # still agree to rounding: a forward pass of three layers of <= 512 terms rounds
+        # by about 3 * sqrt(512) * u = 4e-6 (u = 6e-8): 1e-5 (measured: 3.9e-7). The
+        # feedback, schedule and counts are compared exactly.
         torch.testing.assert_close(actions[r, :25], want_actions[:25], atol=1e-5, rtol=0)
         torch.testing.assert_close(actions[r], want_actions, atol=5e-3, rtol=0)
         assert {k: int(v[r]) for k, v in vec.updater.counts.items()} == plain.updater.counts

@@ -13,6 +13,8 @@ from torchrl.data import (
     TensorDictReplayBuffer,
 )
 
+from torchrl_coach import settings
+
 #: What a corrections buffer stores per entry.
 CORRECTION_KEYS = ("observation", "action", "feedback")
 
@@ -57,15 +59,7 @@ def make_correction_buffer(
         >>> buffer.sample()["feedback"].shape
         torch.Size([2, 4])
     """
-    if not isinstance(capacity, int) or capacity < 1:
-        raise ValueError(f"capacity (K) must be a positive integer, got {capacity!r}.")
-    if not isinstance(batch_size, int) or batch_size < 1:
-        raise ValueError(f"batch_size must be a positive integer, got {batch_size!r}.")
-    if capacity < batch_size:
-        raise ValueError(
-            f"capacity (K={capacity}) must be at least the sampling size ({batch_size}): "
-            "a mini-batch could never be drawn."
-        )
+    settings.buffer_size(capacity, settings.batch_size(batch_size), "capacity")
     if scratch_dir is None:
         storage = LazyTensorStorage(capacity, device=device)
     else:

@@ -10,6 +10,7 @@ from tensordict.nn import TensorDictModule, dispatch
 from tensordict.utils import NestedKey
 from torchrl.data import TensorSpec
 
+from torchrl_coach import settings
 from torchrl_coach._loss_base import CoachLossBase, half_mean_squared_error
 
 
@@ -116,9 +117,8 @@ class CorrectivePolicyLoss(CoachLossBase):
         functional: bool = True,
     ) -> None:
         super().__init__(functional=functional)
-        e = _as_vector(error_magnitude, "error_magnitude")
-        if not bool((e > 0).all()) or not bool(torch.isfinite(e).all()):
-            raise ValueError(f"error_magnitude (e) must be > 0, got {error_magnitude}.")
+        action_dim = None if action_spec is None else action_spec.shape[-1]
+        e = _as_vector(settings.error_magnitude(error_magnitude, action_dim=action_dim), "e")
         if action_spec is not None:
             action_low, action_high = action_spec.space.low, action_spec.space.high
         self.register_buffer("error_magnitude", e)

@@ -8,7 +8,6 @@ and saving or restoring a run.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 from functools import partial
@@ -24,86 +23,88 @@ from torchrl.data import TensorDictReplayBuffer
 from torchrl.envs import EnvBase, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from torchrl_coach import settings
 from torchrl_coach.buffer import make_correction_buffer
 from torchrl_coach.checkpoint import load_checkpoint, save_checkpoint
-from torchrl_coach.envs import TASKS, make_env, make_oracle, task_family
+from torchrl_coach.envs import ACTION_DIMS, make_env, make_oracle, task_family
 from torchrl_coach.envs.metaworld import OBSERVATIONS
 from torchrl_coach.models import make_human_model, make_policy
 from torchrl_coach.overlap import EnvWorker, overlapped_steps
 from torchrl_coach.teacher_transform import TeacherTransform
 from torchrl_coach.teachers import SimulatedTeacher, Teacher
-from torchrl_coach.updater import METHODS, CoachUpdater, check_method
+from torchrl_coach.updater import CoachUpdater, check_method
 
 EVAL_SEED_OFFSET = 1_000_003
 LOGGERS = ("csv", "wandb")
+BATCHED = ("serial", "parallel")  # num_seeds > 1: TorchRL SerialEnv or ParallelEnv
 
 
 def _error_magnitude(value: Any) -> float | list[float]:
-    if OmegaConf.is_list(value) or isinstance(value, (list, tuple)):
-        return [float(v) for v in value]
-    return float(value)
+    return settings.error_magnitude(value)
 
 
-def validate_config(cfg: DictConfig) -> None:
-    """Raises ``ValueError`` naming the bad value and what is allowed, before any work."""
+def _checked(problems: list[str], check: Any, *args: Any) -> Any:
+    """``check(*args)``, or ``None`` with its complaint added to ``problems``."""
+    try:
+        return check(*args)
+    except ValueError as err:
+        problems.append(str(err))
+        return None
+
+
+def config_problems(cfg: DictConfig, *, min_eval_interval: int = 1) -> list[str]:
+    """What is wrong with a train or teach config, one line per setting (checks in
+    :mod:`torchrl_coach.settings`); empty when it can run."""
     problems: list[str] = []
-    try:
-        task_family(cfg.env.name)
-    except ValueError as err:
-        problems.append(str(err))
-    try:
-        check_method(cfg.method.name)
-    except ValueError as err:
-        problems.append(str(err))
-    if cfg.observation not in OBSERVATIONS:
-        problems.append(f"observation={cfg.observation!r}: choose one of {list(OBSERVATIONS)}.")
-    e = _error_magnitude(cfg.error_magnitude)
-    values = e if isinstance(e, list) else [e]
-    if not values or not all(v > 0 and math.isfinite(v) for v in values):
-        problems.append(f"error_magnitude={cfg.error_magnitude}: e must be > 0.")
-    checks = {
-        "batch_size": (cfg.batch_size, 1),
-        "buffer_sampling_rate": (cfg.buffer_sampling_rate, 1),
-        "total_steps": (cfg.total_steps, 1),
-        "eval_interval": (cfg.eval_interval, 1),
-        "eval_episodes": (cfg.eval_episodes, 1),
-        "num_seeds": (cfg.get("num_seeds", 1), 1),
-    }
-    for name, (value, low) in checks.items():
-        if not isinstance(value, int) or value < low:
-            problems.append(f"{name}={value!r}: must be an integer >= {low}.")
-    if not isinstance(cfg.buffer_size, int) or cfg.buffer_size < cfg.batch_size:
-        problems.append(
-            f"buffer_size={cfg.buffer_size!r}: K must be an integer >= the sampling size "
-            f"batch_size={cfg.batch_size}."
-        )
+    family = _checked(problems, task_family, cfg.env.name)
+    _checked(problems, check_method, cfg.method.name)
+    _checked(problems, settings.choice, cfg.observation, "observation", OBSERVATIONS)
+    _checked(
+        problems,
+        settings.error_magnitude,
+        cfg.error_magnitude,
+        "error_magnitude",
+        ACTION_DIMS.get(family),
+    )
+    batch = _checked(problems, settings.batch_size, cfg.batch_size)
+    _checked(problems, settings.buffer_size, cfg.buffer_size, batch or 1)
+    _checked(problems, settings.buffer_sampling_rate, cfg.buffer_sampling_rate)
+    for name in ("policy_lr", "human_model_lr"):
+        _checked(problems, settings.learning_rate, cfg[name], name)
+    for name in ("policy_cells", "human_model_cells"):
+        _checked(problems, settings.layer_sizes, cfg[name], name)
+    _checked(problems, settings.seed, cfg.seed)
+    for name in ("total_steps", "eval_episodes", "num_threads", "num_seeds"):
+        _checked(problems, settings.integer, cfg.get(name, 1), name, 1)
+    # (a teaching session counts episodes between evaluations, 0 meaning none)
+    _checked(problems, settings.integer, cfg.eval_interval, "eval_interval", min_eval_interval)
+    if "max_episode_steps" in cfg.env:
+        _checked(problems, settings.integer, cfg.env.max_episode_steps, "env.max_episode_steps")
+    for name in ("overlap", "progress", "checkpoint", "realtime"):
+        if name in cfg:
+            _checked(problems, settings.boolean, cfg[name], name)
+    _checked(problems, settings.choice, cfg.get("batched_env", "serial"), "batched_env", BATCHED)
     teacher = cfg.teacher
     if teacher.kind == "simulated":
-        if not 0.0 <= float(teacher.alpha) <= 1.0:
-            problems.append(f"teacher.alpha={teacher.alpha}: must lie in [0, 1].")
-        if not float(teacher.tau) >= 0.0:
-            problems.append(f"teacher.tau={teacher.tau}: must be >= 0.")
-        if not float(teacher.epsilon) >= 0.0:
-            problems.append(f"teacher.epsilon={teacher.epsilon}: must be >= 0.")
-    for name in ("policy_lr", "human_model_lr"):
-        if not float(cfg[name]) > 0:
-            problems.append(f"{name}={cfg[name]}: must be > 0.")
-    overlap = cfg.get("overlap", False)
-    if not isinstance(overlap, bool):
-        problems.append(f"overlap={overlap!r}: must be true or false.")
-    elif overlap and cfg.get("num_seeds", 1) != 1:
+        _checked(problems, settings.alpha, teacher.alpha, "teacher.alpha")
+        _checked(problems, settings.tau, teacher.tau, "teacher.tau")
+        _checked(problems, settings.epsilon, teacher.epsilon, "teacher.epsilon")
+    if cfg.get("overlap", False) is True and cfg.get("num_seeds", 1) != 1:
         problems.append(
             "overlap=true steps one run's env in a second process; with num_seeds > 1 the "
             "runs are stepped together in one process (set overlap=false)."
         )
-    if cfg.logger.backend not in LOGGERS:
-        problems.append(f"logger={cfg.logger.backend!r}: choose one of {list(LOGGERS)}.")
+    _checked(problems, settings.choice, cfg.logger.backend, "logger", LOGGERS)
+    if cfg.resume is not None and not (Path(str(cfg.resume)) / CHECKPOINT_NAME).is_file():
+        problems.append(f"resume={cfg.resume}: no {CHECKPOINT_NAME} in that folder.")
+    return problems
+
+
+def validate_config(cfg: DictConfig) -> None:
+    """Raises ``ValueError`` naming the bad values and what is allowed, before any work."""
+    problems = config_problems(cfg)
     if problems:
-        raise ValueError(
-            "invalid configuration:\n  - "
-            + "\n  - ".join(problems)
-            + f"\n(tasks: {list(TASKS)}; methods: {list(METHODS)})"
-        )
+        raise ValueError("invalid configuration:\n  - " + "\n  - ".join(problems))
 
 
 def env_kwargs(cfg: DictConfig) -> dict[str, Any]:

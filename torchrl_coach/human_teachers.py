@@ -34,6 +34,7 @@ import pygame  # noqa: E402
 import torch  # noqa: E402
 from tensordict import TensorDictBase  # noqa: E402
 
+from torchrl_coach import settings  # noqa: E402
 from torchrl_coach.teachers import Teacher  # noqa: E402
 
 
@@ -339,8 +340,7 @@ class GamepadTeacher(HumanTeacher):
         dead_zone: float = 0.25,
     ) -> None:
         super().__init__(action_dim)
-        if not 0.0 <= dead_zone < 1.0:
-            raise ValueError(f"dead_zone must lie in [0, 1), got {dead_zone}.")
+        settings.dead_zone(dead_zone)
         self.axes, self.hats, self.buttons = tuple(axes), tuple(hats), tuple(buttons)
         for b in self.axes:
             _check_binding(b.dim, b.sign, action_dim, f"axis {b.axis}")

@@ -25,6 +25,8 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 
+from torchrl_coach import settings
+
 
 class Oracle(abc.ABC):
     """A scripted expert policy: the action it would take at a step.
@@ -138,16 +140,10 @@ class SimulatedTeacher(Teacher):
         seed: int | Sequence[int] | None = None,
     ) -> None:
         super().__init__()
-        if not 0.0 <= alpha <= 1.0 or math.isnan(alpha):
-            raise ValueError(f"alpha must lie in [0, 1] (it is a probability), got {alpha}.")
-        if not tau >= 0.0:
-            raise ValueError(f"tau must be >= 0 (a decay rate), got {tau}.")
-        if not epsilon >= 0.0:
-            raise ValueError(f"epsilon must be >= 0 (a distance threshold), got {epsilon}.")
         self.oracle = oracle
-        self.alpha = float(alpha)
-        self.tau = float(tau)
-        self.epsilon = float(epsilon)
+        self.alpha = settings.alpha(alpha)
+        self.tau = settings.tau(tau)
+        self.epsilon = settings.epsilon(epsilon)
         seeds = [seed] if seed is None or isinstance(seed, int) else list(seed)
         self._generators = []
         for s in seeds:

@@ -74,6 +74,7 @@ from tensordict import TensorDictBase  # noqa: E402
 from torchrl.envs import EnvBase  # noqa: E402
 from torchrl.envs.utils import step_mdp  # noqa: E402
 
+from torchrl_coach import settings  # noqa: E402
 from torchrl_coach.checkpoint import (  # noqa: E402
     CheckpointError,
     check_buffer_snapshot,
@@ -167,16 +168,11 @@ class SessionSettings:
     title: str = "torchrl_coach: teaching"
 
     def __post_init__(self) -> None:
-        if not self.speed > 0:
-            raise ValueError(f"speed must be > 0, got {self.speed}.")
-        if not self.checkpoint_every_s > 0:
-            raise ValueError(f"checkpoint_every_s must be > 0, got {self.checkpoint_every_s}.")
-        if not isinstance(self.feedback_delay_steps, int) or self.feedback_delay_steps < 0:
-            raise ValueError(
-                f"feedback_delay_steps must be an integer >= 0, got {self.feedback_delay_steps!r}."
-            )
-        if self.eval_interval < 0 or self.eval_episodes < 1:
-            raise ValueError("eval_interval must be >= 0 and eval_episodes >= 1.")
+        settings.positive(self.speed, "speed")
+        settings.positive(self.checkpoint_every_s, "checkpoint_every_s")
+        settings.integer(self.feedback_delay_steps, "feedback_delay_steps", 0)
+        settings.integer(self.eval_interval, "eval_interval", 0)
+        settings.integer(self.eval_episodes, "eval_episodes", 1)
 
 
 class ScriptedEvents:
@@ -954,27 +950,30 @@ def delay_steps(reaction_s: float, dt: float, speed: float) -> int:
 
 
 # ============================================================================ from a config ====
-#: Action dimensions per task family, for the key maps (the env checks them at the first step).
-ACTION_DIMS = {"kuka": 2, "metaworld": 4}
 HUMAN_TEACHERS = ("keyboard", "gamepad")
 
 
 def validate_teach_config(cfg: DictConfig) -> None:
     """Raises ``ValueError`` naming each bad teaching setting, before anything is built."""
-    problems: list[str] = []
-    if cfg.teacher.kind not in HUMAN_TEACHERS:
-        problems.append(f"teacher={cfg.teacher.kind!r}: choose one of {list(HUMAN_TEACHERS)}.")
-    if not float(cfg.speed) > 0:
-        problems.append(f"speed={cfg.speed}: must be > 0.")
-    if not float(cfg.checkpoint_every_s) > 0:
-        problems.append(f"checkpoint_every_s={cfg.checkpoint_every_s}: must be > 0.")
-    delay = cfg.feedback_delay_steps
-    if not isinstance(delay, int) or delay < 0:
-        problems.append(f"feedback_delay_steps={delay!r}: must be an integer >= 0.")
-    if cfg.teacher.kind == "gamepad" and not 0.0 <= float(cfg.teacher.dead_zone) < 1.0:
-        problems.append(f"teacher.dead_zone={cfg.teacher.dead_zone}: must lie in [0, 1).")
-    if cfg.resume is not None and not (Path(cfg.resume) / CHECKPOINT_NAME).is_file():
-        problems.append(f"resume={cfg.resume}: no {CHECKPOINT_NAME} in that folder.")
+    from torchrl_coach.experiment import config_problems
+
+    problems = config_problems(cfg, min_eval_interval=0)
+    checks = [
+        (settings.choice, cfg.teacher.kind, "teacher", HUMAN_TEACHERS),
+        (settings.positive, cfg.speed, "speed"),
+        (settings.positive, cfg.checkpoint_every_s, "checkpoint_every_s"),
+        (settings.integer, cfg.feedback_delay_steps, "feedback_delay_steps", 0),
+        (settings.optional, settings.positive, cfg.max_wall_s, "max_wall_s"),
+        (settings.boolean, cfg.view.show_scene, "view.show_scene"),
+        (settings.layer_sizes, cfg.view.render_size, "view.render_size"),
+    ]
+    if cfg.teacher.kind == "gamepad":
+        checks.append((settings.dead_zone, cfg.teacher.dead_zone, "teacher.dead_zone"))
+    for check, *args in checks:
+        try:
+            check(*args)
+        except ValueError as err:
+            problems.append(str(err))
     if cfg.script is not None and not Path(cfg.script).is_file():
         problems.append(f"script={cfg.script}: no such file.")
     if problems:
@@ -1050,7 +1049,7 @@ def build_session(
     With ``cfg.resume`` set, the session is restored from that folder's checkpoint
     (``run_dir`` should then be that folder).
     """
-    from torchrl_coach.envs import task_family
+    from torchrl_coach.envs import ACTION_DIMS, task_family
     from torchrl_coach.experiment import build_run
     from torchrl_coach.human_teachers import make_human_teacher
 

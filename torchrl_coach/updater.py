@@ -18,6 +18,7 @@ from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 from torchrl.data import RandomSampler, TensorDictReplayBuffer, TensorSpec
 
+from torchrl_coach import settings
 from torchrl_coach._loss_base import half_mean_squared_error
 from torchrl_coach.adam_step import FusedAdamStep
 from torchrl_coach.buffer import CORRECTION_KEYS
@@ -84,13 +85,9 @@ def check_update_settings(
     buffer_sampling_rate: int, policy_lr: float, human_model_lr: float
 ) -> None:
     """Raises ``ValueError`` on a non-positive ``b`` or learning rate."""
-    if not isinstance(buffer_sampling_rate, int) or buffer_sampling_rate < 1:
-        raise ValueError(
-            f"buffer_sampling_rate (b) must be a positive integer, got {buffer_sampling_rate!r}."
-        )
-    for name, lr in (("policy_lr", policy_lr), ("human_model_lr", human_model_lr)):
-        if not lr > 0:
-            raise ValueError(f"{name} must be > 0, got {lr}.")
+    settings.buffer_sampling_rate(buffer_sampling_rate)
+    settings.learning_rate(policy_lr, "policy_lr")
+    settings.learning_rate(human_model_lr, "human_model_lr")
 
 
 def _adam(params, lr: float) -> torch.optim.Adam:

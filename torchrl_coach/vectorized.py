@@ -49,6 +49,7 @@ from torchrl.data import TensorSpec
 from torchrl.envs import EnvBase, ParallelEnv, SerialEnv, TransformedEnv
 from tqdm import tqdm
 
+from torchrl_coach import settings
 from torchrl_coach.buffer import CORRECTION_KEYS
 from torchrl_coach.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from torchrl_coach.corrective_loss import CorrectivePolicyLoss, corrective_target
@@ -219,10 +220,7 @@ class StackedCorrectionBuffer:
         batch_size: int = 20,
         generators: Sequence[torch.Generator] | None = None,
     ) -> None:
-        if not isinstance(capacity, int) or capacity < batch_size or batch_size < 1:
-            raise ValueError(
-                f"capacity (K={capacity}) must be an integer >= batch_size ({batch_size}) >= 1."
-            )
+        settings.buffer_size(capacity, settings.batch_size(batch_size), "capacity")
         if generators is None:
             generators = [torch.Generator() for _ in range(num_runs)]
             for g in generators:
@@ -634,13 +632,8 @@ def build_vectorized_run(cfg: DictConfig) -> VectorizedRun:
     seeds = run_seeds(cfg)
     method = check_method(cfg.method.name)
     make = [partial(make_env, cfg.env.name, seed=s, **env_kwargs(cfg)) for s in seeds]
-    kind = str(cfg.get("batched_env", "serial"))
-    if kind == "parallel":
-        base = ParallelEnv(len(seeds), make)
-    elif kind == "serial":
-        base = SerialEnv(len(seeds), make)
-    else:
-        raise ValueError(f"batched_env={kind!r}: choose 'serial' or 'parallel'.")
+    batched = ParallelEnv if cfg.get("batched_env", "serial") == "parallel" else SerialEnv
+    base = batched(len(seeds), make)  # batched_env is checked by validate_config
     teacher = make_simulated_teacher(cfg, seeds)
     env = TransformedEnv(base, TeacherTransform(teacher))
     eval_envs = [make_base_env(cfg, s + EVAL_SEED_OFFSET) for s in seeds]

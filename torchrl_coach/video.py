@@ -32,6 +32,7 @@ from torchrl.envs import Compose, EnvBase, ExcludeTransform, TransformedEnv
 from torchrl.record import PixelRenderTransform, VideoRecorder
 from torchrl.record.loggers import Logger
 
+from torchrl_coach import settings
 from torchrl_coach.experiment import evaluate, make_base_env
 from torchrl_coach.tracking import LOG_SUBDIR
 
@@ -48,12 +49,11 @@ def check_video_config(cfg: DictConfig) -> None:
         return
     problems = []
     every = video.get("every_n_evals", 0)
-    if not isinstance(every, int) or every < 0:
-        problems.append(f"video.every_n_evals={every!r}: an integer >= 0 (0: no videos).")
-    for key in ("fps", "downsample"):
-        value = video.get(key, 1)
-        if not isinstance(value, int) or value < 1:
-            problems.append(f"video.{key}={value!r}: must be an integer >= 1.")
+    for key, low in (("every_n_evals", 0), ("fps", 1), ("downsample", 1)):
+        try:
+            settings.integer(video.get(key, low), f"video.{key}", low)
+        except ValueError as err:
+            problems.append(str(err))
     if isinstance(every, int) and every > 0 and int(cfg.get("num_seeds", 1)) > 1:
         problems.append(
             "video.every_n_evals > 0 records single runs only; set num_seeds=1 "

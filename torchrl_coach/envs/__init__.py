@@ -22,6 +22,8 @@ from torchrl_coach.teachers import Oracle
 
 KUKA_TASKS = ("kuka-push-box", "kuka-park-box")
 TASKS = tuple(METAWORLD_TASKS) + KUKA_TASKS
+#: Action dimensions per task family (the envs check them at every step).
+ACTION_DIMS = {"kuka": 2, "metaworld": 4}
 
 
 def task_family(name: str) -> str:
@@ -64,6 +66,7 @@ def make_oracle(name: str, **kwargs: Any) -> Oracle:
 
 
 __all__ = [
+    "ACTION_DIMS",
     "KUKA_TASKS",
     "METAWORLD_TASKS",
     "TASKS",
