@@ -31,6 +31,7 @@ from torchrl_coach.experiment import (
     save_run_state,
     validate_config,
 )
+from torchrl_coach.interrupt import StopRequest
 from torchrl_coach.teachers import SimulatedTeacher
 from torchrl_coach.tracking import finish, log_metrics, make_loggers
 from torchrl_coach.video import check_video_config, make_eval_video
@@ -89,6 +90,7 @@ def main(cfg: DictConfig) -> dict:
     pbar = tqdm(
         total=int(cfg.total_steps), initial=counters["step"], disable=not cfg.progress, unit="step"
     )
+    stop = StopRequest()  # Ctrl-C, SIGTERM: end this step, save the run there, exit
     try:
         for step, (data, info) in enumerate(steps, start=first_step):
             corrected = int(info["corrected"])
@@ -141,13 +143,20 @@ def main(cfg: DictConfig) -> dict:
                     buffer=f"{len(run.buffer)}/{cfg.buffer_size}",
                     refresh=False,
                 )
+            if stop.requested:
+                if cfg.checkpoint:
+                    save_run_state(run, run_dir, {"step": step, "episode": episode})
+                break
     finally:
+        stop.restore()
         pbar.close()
         steps.shutdown()
         if video is not None:
             video.close()
         save_models(run, run_dir)
         finish(loggers)
+    if stop.requested:
+        stop.exit(run_dir, step, saved=bool(cfg.checkpoint))
     return last_eval
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import functools
 import os
+import signal
 import sys
 from collections.abc import Callable
 from typing import Any, TypeVar
@@ -54,5 +55,9 @@ def report_errors(main: F) -> F:
             if full_errors():
                 raise
             fail(str(err).strip() or type(err).__name__)
+        except KeyboardInterrupt:  # before a loop took over Ctrl-C, or a second Ctrl-C
+            if full_errors():
+                raise
+            fail("interrupted.", 128 + signal.SIGINT)
 
     return wrapper  # type: ignore[return-value]

@@ -34,6 +34,7 @@ shared-memory tensordicts (used in turn) and a pipe.
 from __future__ import annotations
 
 import contextlib
+import signal
 import traceback
 from collections.abc import Callable, Iterator
 from typing import Any
@@ -62,6 +63,9 @@ def _serve(
 ) -> None:
     """The child process: steps its env when asked, through the shared ``slots``."""
     torch.set_num_threads(1)
+    # Ctrl-C reaches the whole process group: the parent finishes its step (with this
+    # worker's answer), saves the run and closes the worker.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         env = env_factory()
     except Exception:  # the parent reports it; a bare crash would only say "EOF"

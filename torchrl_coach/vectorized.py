@@ -64,6 +64,7 @@ from torchrl_coach.experiment import (
     run_meta,
     validate_config,
 )
+from torchrl_coach.interrupt import StopRequest
 from torchrl_coach.masked_adam import MaskedAdam
 from torchrl_coach.models import make_human_model, make_policy
 from torchrl_coach.teacher_transform import TeacherTransform, has_feedback
@@ -818,6 +819,7 @@ def train_vectorized(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         total=total, initial=done_steps, disable=not cfg.progress, unit="step", desc=f"{n} seeds"
     )
     td = run.env.reset()
+    stop = StopRequest()  # Ctrl-C, SIGTERM: end this step, save the run there, exit
     try:
         for step in range(done_steps + 1, total + 1):
             # Run r's policy acts in env r; then each env steps (and, where its
@@ -904,18 +906,18 @@ def train_vectorized(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                 }
                 interval_steps = 0
                 interval_corrections.zero_()
-                if cfg.checkpoint:
-                    save_checkpoint(
-                        run_dir / VECTORIZED_CHECKPOINT,
-                        {
-                            "updater": updater.state_dict(),
-                            "teacher": run.teacher.state_dict(),
-                            "step": step,
-                            "episode": episode.clone(),
-                            "seeds": seeds,
-                        },
-                        {**run.meta, "num_seeds": n},
-                    )
+            if cfg.checkpoint and (step % interval == 0 or step == total or stop.requested):
+                save_checkpoint(
+                    run_dir / VECTORIZED_CHECKPOINT,
+                    {
+                        "updater": updater.state_dict(),
+                        "teacher": run.teacher.state_dict(),
+                        "step": step,
+                        "episode": episode.clone(),
+                        "seeds": seeds,
+                    },
+                    {**run.meta, "num_seeds": n},
+                )
             pbar.update(1)
             if step % 50 == 0 or step == total:
                 pbar.set_postfix(
@@ -924,7 +926,10 @@ def train_vectorized(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                     buffer=f"{int(updater.buffer.lengths().float().mean())}/{cfg.buffer_size}",
                     refresh=False,
                 )
+            if stop.requested:
+                break
     finally:
+        stop.restore()
         pbar.close()
         summary.close()
         aggregate.close()
@@ -932,4 +937,6 @@ def train_vectorized(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         save_run_models(run, run_dir)
         for logger_list in loggers:
             finish(logger_list)
+    if stop.requested:
+        stop.exit(run_dir, step, saved=bool(cfg.checkpoint))
     return last
