@@ -249,3 +249,24 @@ def test_short_bd_coach_run_on_kuka(tmp_path, env):
     _, _, meta = load_policy(tmp_path)
     assert meta["task"] == env.replace("_", "-") and meta["action_dim"] == 2
     assert meta["observation_dim"] == 7
+
+
+def test_training_prints_neither_warning(tmp_path):
+    # TorchRL's FutureWarning about policy transforms and Meta-World's "Constant(s) may be
+    # too high" (hit within the first steps of plate-slide's oracle); -W default shows each
+    # warning once, as a user's Python does.
+    cmd = [
+        sys.executable,
+        "-W",
+        "default",
+        str(ROOT / "recipes" / "train.py"),
+        f"hydra.run.dir={tmp_path}",
+        "progress=false",
+        "total_steps=200",
+        "eval_interval=200",
+        "eval_episodes=1",
+    ]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "auto_register_policy_transforms" not in proc.stderr, proc.stderr[-3000:]
+    assert "Constant(s) may be too high" not in proc.stderr, proc.stderr[-3000:]

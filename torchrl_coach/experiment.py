@@ -228,6 +228,10 @@ def make_collector(run: Run, total_steps: int) -> Collector:
         track_traj_ids=False,
         split_trajs=False,
         trust_policy=True,
+        # The policy is a feed-forward MLP: no recurrent state, so the InitTracker TorchRL
+        # offers to append would only add an unused "is_init" entry to every step. Opting
+        # out keeps the env as built (and equal to the overlap loop's, which has no collector).
+        auto_register_policy_transforms=False,
     )
 
 

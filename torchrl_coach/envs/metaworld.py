@@ -17,6 +17,8 @@ episode draws a new object/goal position from the task's distribution.
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -161,6 +163,16 @@ class MetaWorldEnv(EnvBase):
             self._env.close()
         finally:
             super().close(raise_if_closed=raise_if_closed)
+
+
+# Meta-World's scripted policies scale a position error by a gain and warn when the result
+# leaves [-1, 1] ("Constant(s) may be too high"). Harmless here: MetaWorldOracle.action clips
+# the action to the bounds right after, as the env would, and the teacher compares the agent
+# against that clipped action. Filtered for that message from those policies only (once, at
+# import, rather than a warnings.catch_warnings around every oracle call on the hot path).
+warnings.filterwarnings(
+    "ignore", message=r"Constant\(s\) may be too high", module=r"metaworld\.policies"
+)
 
 
 class MetaWorldOracle(Oracle):
