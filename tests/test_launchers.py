@@ -152,7 +152,8 @@ def test_ray_launcher_runs_two_jobs_on_a_local_cluster(tmp_path):
         assert "Ray Launcher is launching 2 jobs" in out
         assert "Started a local Ray instance" in out
         check_both_jobs(tmp_path / "sweep")
-        deadline = time.monotonic() + 30
+        # Ray's shutdown is slower on a busy machine; the bound only catches a cluster left behind
+        deadline = time.monotonic() + 120
         while _processes_mentioning(ray_tmp) and time.monotonic() < deadline:
             time.sleep(0.5)
         assert not _processes_mentioning(ray_tmp), "the local Ray cluster outlived the multirun"

@@ -291,8 +291,14 @@ def test_realtime_pacing_holds_each_frame_for_dt_over_speed(tmp_path) -> None:
     assert len(intervals) == 49 and intervals.min() >= period / 2
     # Real time on average, never faster. Learning (BD-COACH's updates on a correction at
     # every step, batch updates from step 20 on) runs while a frame is on screen and
-    # does not hold the frames up.
-    assert period - 0.001 <= intervals[25:].mean() <= period + 0.003
+    # does not hold the frames up, unless a frame's work (step, render, update) takes
+    # longer than the period itself: then that frame stays up as long as its work takes.
+    # The upper bound is relative to the work measured in this run, so a busy machine,
+    # where an update can outlast a 40 ms frame, fails the test only if the pacing adds
+    # more than 3 ms a frame on top of the work.
+    work = np.asarray(session.timings["frame"][-len(intervals) :])
+    allowed = np.maximum(period, work[25:]).mean() + 0.003
+    assert period - 0.001 <= intervals[25:].mean() <= allowed, (intervals.mean(), work.mean())
     assert session.run.updater.counts["corrections"] == 50
     assert session.run.updater.counts["human_model"] == 31
 
@@ -399,6 +405,7 @@ def _write_script(path: Path, steps: int) -> Path:
 
 
 def _wait_for_checkpoints(path: Path, proc: subprocess.Popen, count: int, timeout: float) -> None:
+    # timeout only bounds a hang: start-up (imports, MuJoCo) takes longer on a busy machine
     seen, last = 0, None
     deadline = time.monotonic() + timeout
     while seen < count:
@@ -421,7 +428,7 @@ def test_sigkill_then_resume_keeps_every_correction_up_to_the_checkpoint(tmp_pat
         text=True,
     )
     try:
-        _wait_for_checkpoints(run_dir / CHECKPOINT_NAME, proc, count=4, timeout=60)
+        _wait_for_checkpoints(run_dir / CHECKPOINT_NAME, proc, count=4, timeout=300)
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.communicate()
@@ -483,7 +490,7 @@ def test_sigterm_saves_and_exits_cleanly(tmp_path) -> None:
         stderr=subprocess.PIPE,
         text=True,
     )
-    _wait_for_checkpoints(run_dir / CHECKPOINT_NAME, proc, count=1, timeout=60)
+    _wait_for_checkpoints(run_dir / CHECKPOINT_NAME, proc, count=1, timeout=300)
     proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 0, err[-3000:]

@@ -12,6 +12,7 @@ so a rule is written once.
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -25,14 +26,15 @@ def _fail(name: str, value: Any, allowed: str) -> ValueError:
 
 def integer(value: Any, name: str, low: int = 1) -> int:
     """An int (not a bool, not a string of digits) ``>= low``."""
-    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < low:
         raise _fail(name, value, f"must be an integer >= {low}.")
-    return value
+    return int(value)
 
 
 def number(value: Any, name: str) -> float:
     """A finite int or float (Hydra reads ``1e-3`` as a float, ``abc`` as a string)."""
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+    real = isinstance(value, numbers.Real) and not isinstance(value, bool)
+    if not real or not math.isfinite(value):
         raise _fail(name, value, "must be a finite number.")
     return float(value)
 
