@@ -251,7 +251,8 @@ def test_short_bd_coach_run_on_kuka(tmp_path, env):
     assert meta["observation_dim"] == 7
 
 
-def test_training_prints_neither_warning(tmp_path):
+@pytest.mark.parametrize("overlap", ["false", "true"])  # true: the oracle runs in a worker
+def test_training_prints_neither_warning(tmp_path, overlap):
     # TorchRL's FutureWarning about policy transforms and Meta-World's "Constant(s) may be
     # too high" (hit within the first steps of plate-slide's oracle); -W default shows each
     # warning once, as a user's Python does.
@@ -265,6 +266,7 @@ def test_training_prints_neither_warning(tmp_path):
         "total_steps=200",
         "eval_interval=200",
         "eval_episodes=1",
+        f"overlap={overlap}",
     ]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]

@@ -165,14 +165,15 @@ class MetaWorldEnv(EnvBase):
             super().close(raise_if_closed=raise_if_closed)
 
 
-# Meta-World's scripted policies scale a position error by a gain and warn when the result
-# leaves [-1, 1] ("Constant(s) may be too high"). Harmless here: MetaWorldOracle.action clips
-# the action to the bounds right after, as the env would, and the teacher compares the agent
-# against that clipped action. Filtered for that message from those policies only (once, at
-# import, rather than a warnings.catch_warnings around every oracle call on the hot path).
-warnings.filterwarnings(
-    "ignore", message=r"Constant\(s\) may be too high", module=r"metaworld\.policies"
-)
+def _ignore_gain_warning() -> None:
+    # The scripted policies scale a position error by a gain and warn when the result
+    # leaves [-1, 1] ("Constant(s) may be too high"). Harmless: MetaWorldOracle.action clips
+    # to the bounds, as the env would, and the teacher compares against that. Filtered (that
+    # message, those policies) where an oracle is made or unpickled, not around each call on
+    # the hot path; filterwarnings replaces an identical filter, so the list does not grow.
+    warnings.filterwarnings(
+        "ignore", message=r"Constant\(s\) may be too high", module=r"metaworld\.policies"
+    )
 
 
 class MetaWorldOracle(Oracle):
@@ -183,7 +184,12 @@ class MetaWorldOracle(Oracle):
 
         self.task = canonical_task(task)
         self.policy = getattr(policies, METAWORLD_TASKS[self.task][1])()
+        _ignore_gain_warning()
         self.state_key = state_key
+
+    def __setstate__(self, state: dict) -> None:  # unpickled in an overlap worker
+        self.__dict__.update(state)
+        _ignore_gain_warning()
 
     def action(self, tensordict: TensorDictBase) -> torch.Tensor:
         state = tensordict.get(self.state_key).detach().cpu().numpy()
