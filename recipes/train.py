@@ -23,6 +23,7 @@ from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
+from torchrl_coach.cli import report_errors
 from torchrl_coach.experiment import (
     TrainingSteps,
     build_run,
@@ -33,6 +34,7 @@ from torchrl_coach.experiment import (
     validate_config,
 )
 from torchrl_coach.grid import grid_cell
+from torchrl_coach.interrupt import StopRequest
 from torchrl_coach.teachers import SimulatedTeacher
 from torchrl_coach.tracking import finish, log_metrics, make_loggers
 from torchrl_coach.video import check_video_config, make_eval_video
@@ -61,6 +63,7 @@ def resumed_config(cfg: DictConfig) -> DictConfig:
 
 
 @hydra.main(config_path="../configs", config_name="train", version_base="1.3")
+@report_errors  # bad input: one "error: ..." line, no traceback (HYDRA_FULL_ERROR=1 for it)
 def main(cfg: DictConfig) -> dict:
     hydra_cfg = HydraConfig.get()
     cell = grid_cell(cfg, hydra_cfg.runtime.output_dir, multirun=hydra_cfg.mode == RunMode.MULTIRUN)
@@ -103,6 +106,7 @@ def main(cfg: DictConfig) -> dict:
     pbar = tqdm(
         total=int(cfg.total_steps), initial=counters["step"], disable=not cfg.progress, unit="step"
     )
+    stop = StopRequest()  # Ctrl-C, SIGTERM: end this step, save the run there, exit
     try:
         for step, (data, info) in enumerate(steps, start=first_step):
             corrected = int(info["corrected"])
@@ -155,13 +159,20 @@ def main(cfg: DictConfig) -> dict:
                     buffer=f"{len(run.buffer)}/{cfg.buffer_size}",
                     refresh=False,
                 )
+            if stop.requested:
+                if cfg.checkpoint:
+                    save_run_state(run, run_dir, {"step": step, "episode": episode})
+                break
     finally:
+        stop.restore()
         pbar.close()
         steps.shutdown()
         if video is not None:
             video.close()
         save_models(run, run_dir)
         finish(loggers)
+    if stop.requested:
+        stop.exit(run_dir, step, saved=bool(cfg.checkpoint))
     return last_eval
 
 

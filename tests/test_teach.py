@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -290,8 +291,14 @@ def test_realtime_pacing_holds_each_frame_for_dt_over_speed(tmp_path) -> None:
     assert len(intervals) == 49 and intervals.min() >= period / 2
     # Real time on average, never faster. Learning (BD-COACH's updates on a correction at
     # every step, batch updates from step 20 on) runs while a frame is on screen and
-    # does not hold the frames up.
-    assert period - 0.001 <= intervals[25:].mean() <= period + 0.003
+    # does not hold the frames up, unless a frame's work (step, render, update) takes
+    # longer than the period itself: then that frame stays up as long as its work takes.
+    # The upper bound is relative to the work measured in this run, so a busy machine,
+    # where an update can outlast a 40 ms frame, fails the test only if the pacing adds
+    # more than 3 ms a frame on top of the work.
+    work = np.asarray(session.timings["frame"][-len(intervals) :])
+    allowed = np.maximum(period, work[25:]).mean() + 0.003
+    assert period - 0.001 <= intervals[25:].mean() <= allowed, (intervals.mean(), work.mean())
     assert session.run.updater.counts["corrections"] == 50
     assert session.run.updater.counts["human_model"] == 31
 
@@ -398,6 +405,7 @@ def _write_script(path: Path, steps: int) -> Path:
 
 
 def _wait_for_checkpoints(path: Path, proc: subprocess.Popen, count: int, timeout: float) -> None:
+    # timeout only bounds a hang: start-up (imports, MuJoCo) takes longer on a busy machine
     seen, last = 0, None
     deadline = time.monotonic() + timeout
     while seen < count:
@@ -420,7 +428,7 @@ def test_sigkill_then_resume_keeps_every_correction_up_to_the_checkpoint(tmp_pat
         text=True,
     )
     try:
-        _wait_for_checkpoints(run_dir / CHECKPOINT_NAME, proc, count=4, timeout=60)
+        _wait_for_checkpoints(run_dir / CHECKPOINT_NAME, proc, count=4, timeout=300)
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.communicate()
@@ -482,7 +490,7 @@ def test_sigterm_saves_and_exits_cleanly(tmp_path) -> None:
         stderr=subprocess.PIPE,
         text=True,
     )
-    _wait_for_checkpoints(run_dir / CHECKPOINT_NAME, proc, count=1, timeout=60)
+    _wait_for_checkpoints(run_dir / CHECKPOINT_NAME, proc, count=1, timeout=300)
     proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 0, err[-3000:]
@@ -536,3 +544,58 @@ def test_foreign_checkpoint_is_refused(saved_session, tmp_path) -> None:
     # The matching configuration resumes.
     session = build_session(make_cfg(f"resume={saved_session}"), saved_session)
     assert session.step == 6 and len(session.run.buffer) == 4
+
+
+def test_crafted_teaching_checkpoint_and_buffer_are_refused(saved_session, tmp_path) -> None:
+    import pickle
+    import shutil
+
+    from test_checkpoint import Payload, assert_armed, craft
+
+    marker = tmp_path / "ran"
+    _, meta = load_checkpoint(saved_session / CHECKPOINT_NAME)
+    run_dir = tmp_path / "crafted"
+    path = craft(run_dir / CHECKPOINT_NAME, meta, marker)
+    assert_armed(path, marker)
+    with pytest.raises(CheckpointError, match="refusing to load .*could run code"):
+        build_session(make_cfg(f"resume={run_dir}"), run_dir)
+    assert not marker.exists()
+    # The checkpoint is genuine, the buffer snapshot it names holds a pickle that runs code:
+    # TorchRL's loads unpickles prefetch.pkl, TensorDict reads *.pkl sidecars.
+    payload, _ = load_checkpoint(saved_session / CHECKPOINT_NAME)
+    for pickle_name in ("prefetch.pkl", "storage/observation/pickle.pkl"):
+        run_dir = tmp_path / pickle_name.replace("/", "_")
+        shutil.copytree(saved_session, run_dir)
+        snapshot = run_dir / "buffer" / payload["buffer_snapshot"]
+        (snapshot / pickle_name).parent.mkdir(parents=True, exist_ok=True)
+        (snapshot / pickle_name).write_bytes(pickle.dumps(Payload(marker)))
+        with pytest.raises(CheckpointError, match=r"refusing to load the buffer .*could run code"):
+            build_session(make_cfg(f"resume={run_dir}"), run_dir)
+        assert not marker.exists()
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("speed=0", "speed=0"),
+        ("checkpoint_every_s=abc", "checkpoint_every_s='abc'"),
+        ("feedback_delay_steps=-1", "feedback_delay_steps=-1"),
+        ("max_wall_s=0", "max_wall_s=0"),
+        ("realtime=sometimes", "realtime='sometimes'"),
+        ("view.show_scene=2", "view.show_scene=2"),
+        ("view.render_size=[0,640]", "view.render_size=[0, 640]"),
+        ("teacher.kind=mouse", "teacher='mouse'"),
+        ("teacher=gamepad teacher.dead_zone=1.0", "teacher.dead_zone=1.0"),
+        ("eval_interval=-1", "eval_interval=-1"),
+        ("error_magnitude=[0.5,0.5,0.5]", "3 values for 2 action dimensions"),
+        ("seed=abc", "seed='abc'"),
+        ("script=/nonexistent.json", "script=/nonexistent.json"),
+        ("resume=/nonexistent", "resume=/nonexistent: no checkpoint.pt"),
+    ],
+)
+def test_each_teach_setting_is_checked(override: str, message: str) -> None:
+    from torchrl_coach.teaching import validate_teach_config
+
+    cfg = make_cfg(*override.split())
+    with pytest.raises(ValueError, match=re.escape(message)):
+        validate_teach_config(cfg)

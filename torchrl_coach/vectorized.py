@@ -49,6 +49,7 @@ from torchrl.data import TensorSpec
 from torchrl.envs import EnvBase, ParallelEnv, SerialEnv, TransformedEnv
 from tqdm import tqdm
 
+from torchrl_coach import settings
 from torchrl_coach.buffer import CORRECTION_KEYS
 from torchrl_coach.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from torchrl_coach.corrective_loss import CorrectivePolicyLoss, corrective_target
@@ -63,6 +64,7 @@ from torchrl_coach.experiment import (
     run_meta,
     validate_config,
 )
+from torchrl_coach.interrupt import StopRequest
 from torchrl_coach.masked_adam import MaskedAdam
 from torchrl_coach.models import make_human_model, make_policy
 from torchrl_coach.teacher_transform import TeacherTransform, has_feedback
@@ -219,10 +221,7 @@ class StackedCorrectionBuffer:
         batch_size: int = 20,
         generators: Sequence[torch.Generator] | None = None,
     ) -> None:
-        if not isinstance(capacity, int) or capacity < batch_size or batch_size < 1:
-            raise ValueError(
-                f"capacity (K={capacity}) must be an integer >= batch_size ({batch_size}) >= 1."
-            )
+        settings.buffer_size(capacity, settings.batch_size(batch_size), "capacity")
         if generators is None:
             generators = [torch.Generator() for _ in range(num_runs)]
             for g in generators:
@@ -634,13 +633,8 @@ def build_vectorized_run(cfg: DictConfig) -> VectorizedRun:
     seeds = run_seeds(cfg)
     method = check_method(cfg.method.name)
     make = [partial(make_env, cfg.env.name, seed=s, **env_kwargs(cfg)) for s in seeds]
-    kind = str(cfg.get("batched_env", "serial"))
-    if kind == "parallel":
-        base = ParallelEnv(len(seeds), make)
-    elif kind == "serial":
-        base = SerialEnv(len(seeds), make)
-    else:
-        raise ValueError(f"batched_env={kind!r}: choose 'serial' or 'parallel'.")
+    batched = ParallelEnv if cfg.get("batched_env", "serial") == "parallel" else SerialEnv
+    base = batched(len(seeds), make)  # batched_env is checked by validate_config
     teacher = make_simulated_teacher(cfg, seeds)
     env = TransformedEnv(base, TeacherTransform(teacher))
     eval_envs = [make_base_env(cfg, s + EVAL_SEED_OFFSET) for s in seeds]
@@ -826,6 +820,7 @@ def train_vectorized(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         total=total, initial=done_steps, disable=not cfg.progress, unit="step", desc=f"{n} seeds"
     )
     td = run.env.reset()
+    stop = StopRequest()  # Ctrl-C, SIGTERM: end this step, save the run there, exit
     try:
         for step in range(done_steps + 1, total + 1):
             # Run r's policy acts in env r; then each env steps (and, where its
@@ -912,18 +907,18 @@ def train_vectorized(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                 }
                 interval_steps = 0
                 interval_corrections.zero_()
-                if cfg.checkpoint:
-                    save_checkpoint(
-                        run_dir / VECTORIZED_CHECKPOINT,
-                        {
-                            "updater": updater.state_dict(),
-                            "teacher": run.teacher.state_dict(),
-                            "step": step,
-                            "episode": episode.clone(),
-                            "seeds": seeds,
-                        },
-                        {**run.meta, "num_seeds": n},
-                    )
+            if cfg.checkpoint and (step % interval == 0 or step == total or stop.requested):
+                save_checkpoint(
+                    run_dir / VECTORIZED_CHECKPOINT,
+                    {
+                        "updater": updater.state_dict(),
+                        "teacher": run.teacher.state_dict(),
+                        "step": step,
+                        "episode": episode.clone(),
+                        "seeds": seeds,
+                    },
+                    {**run.meta, "num_seeds": n},
+                )
             pbar.update(1)
             if step % 50 == 0 or step == total:
                 pbar.set_postfix(
@@ -932,7 +927,10 @@ def train_vectorized(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                     buffer=f"{int(updater.buffer.lengths().float().mean())}/{cfg.buffer_size}",
                     refresh=False,
                 )
+            if stop.requested:
+                break
     finally:
+        stop.restore()
         pbar.close()
         summary.close()
         aggregate.close()
@@ -940,4 +938,6 @@ def train_vectorized(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         save_run_models(run, run_dir)
         for logger_list in loggers:
             finish(logger_list)
+    if stop.requested:
+        stop.exit(run_dir, step, saved=bool(cfg.checkpoint))
     return last

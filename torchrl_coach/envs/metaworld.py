@@ -17,6 +17,8 @@ episode draws a new object/goal position from the task's distribution.
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -164,6 +166,17 @@ class MetaWorldEnv(EnvBase):
             super().close(raise_if_closed=raise_if_closed)
 
 
+def _ignore_gain_warning() -> None:
+    # The scripted policies scale a position error by a gain and warn when the result
+    # leaves [-1, 1] ("Constant(s) may be too high"). Harmless: MetaWorldOracle.action clips
+    # to the bounds, as the env would, and the teacher compares against that. Filtered (that
+    # message, those policies) where an oracle is made or unpickled, not around each call on
+    # the hot path; filterwarnings replaces an identical filter, so the list does not grow.
+    warnings.filterwarnings(
+        "ignore", message=r"Constant\(s\) may be too high", module=r"metaworld\.policies"
+    )
+
+
 class MetaWorldOracle(Oracle):
     """Meta-World's scripted policy for a task, read from ``"state"``.
 
@@ -180,8 +193,13 @@ class MetaWorldOracle(Oracle):
 
         self.task = canonical_task(task)
         self.policy = getattr(policies, METAWORLD_TASKS[self.task][1])()
+        _ignore_gain_warning()
         self.state_key = state_key
         self.oracle_action = check_oracle_action(oracle_action)
+
+    def __setstate__(self, state: dict) -> None:  # unpickled in an overlap worker
+        self.__dict__.update(state)
+        _ignore_gain_warning()
 
     def action(self, tensordict: TensorDictBase) -> torch.Tensor:
         state = tensordict.get(self.state_key).detach().cpu().numpy()
