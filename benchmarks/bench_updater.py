@@ -3,19 +3,22 @@
 Records the first steps of a BD-COACH (or D-COACH) training on plate-slide,
 then replays them, in alternating chunks, through two updaters built alike:
 
-* hot path (what the recipes run): the networks called on tensors, Adam's
-  step by :class:`~torchrl_coach.adam_step.FusedAdamStep`, corrections written
-  by the buffer's writer and mini-batches drawn by its sampler;
-* general path: every update through the loss modules' tensordict
-  ``forward``, ``torch.optim.Adam.step``, ``buffer.add`` and ``buffer.sample``.
+* hot path (``CoachUpdater(fast_path=True)``, what the recipes run): the
+  networks called on tensors, Adam's step by
+  :class:`~torchrl_coach.adam_step.FusedAdamStep`, corrections written by the
+  buffer's writer and mini-batches drawn by its sampler;
+* general path (``fast_path=False``): every update through the loss modules'
+  tensordict ``forward``, ``torch.optim.Adam.step``, ``buffer.add`` and
+  ``buffer.sample``.
 
 Both make the same updates bit for bit (``tests/test_updater.py``); the script
 checks that the two end with equal policies, and prints the time per step
 of each and their ratio. Without the env between updates the caches stay
 warmer than in a training loop, so the absolute numbers are lower than
 ``bench_training_loop.py``'s. Then it times, one call at a time, the pieces the
-hot path replaces: Adam's step on each network, and the buffer's add and
-sample against its writer's add and its sampler with its storage.
+hot path replaces: Adam's step on each network (torch's for-each and fused
+implementations, and FusedAdamStep), and the buffer's add and sample against
+its writer's add and its sampler with its storage.
 
     python benchmarks/bench_updater.py --steps 3000
 """
@@ -37,19 +40,6 @@ from torchrl_coach.updater import CoachUpdater
 CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")
 
 
-class _TorchAdam:
-    """torch.optim's own zero_grad/step, in place of FusedAdamStep."""
-
-    def __init__(self, optimizer: torch.optim.Optimizer) -> None:
-        self.optimizer = optimizer
-
-    def zero_grad(self) -> None:
-        self.optimizer.zero_grad(set_to_none=True)
-
-    def step(self) -> None:
-        self.optimizer.step()
-
-
 def make_run(method: str, seed: int) -> Run:
     with initialize_config_dir(config_dir=CONFIGS, version_base="1.3"):
         cfg = compose(
@@ -59,13 +49,28 @@ def make_run(method: str, seed: int) -> Run:
     return build_run(cfg)
 
 
-def make_updater(method: str, seed: int, general: bool) -> CoachUpdater:
-    updater = make_run(method, seed).updater
-    if general:
-        updater._fast = False
-        updater._plain_buffer = False
-        updater._adam_steps = {k: _TorchAdam(a.optimizer) for k, a in updater._adam_steps.items()}
-    return updater
+def make_updater(method: str, seed: int, fast_path: bool) -> CoachUpdater:
+    """The recipe's updater, or one on the same run's networks and buffer with ``fast_path``."""
+    run = make_run(method, seed)
+    if fast_path:
+        return run.updater
+    recipe = run.updater
+    return CoachUpdater(
+        recipe.method,
+        policy=run.policy,
+        human_model=run.human_model,
+        buffer=run.buffer,
+        error_magnitude=recipe.policy_loss.error_magnitude,
+        action_spec=run.env.action_spec,
+        buffer_sampling_rate=recipe.b,
+        policy_lr=recipe.policy_optimizer.param_groups[0]["lr"],
+        human_model_lr=(
+            recipe.human_model_optimizer.param_groups[0]["lr"]
+            if recipe.human_model_optimizer is not None
+            else 1e-3
+        ),
+        fast_path=False,
+    )
 
 
 def record(method: str, seed: int, steps: int) -> list:
@@ -97,9 +102,11 @@ def pieces(buffer) -> None:
         ("human model", make_human_model(6, 4).module, torch.randn(20, 10)),
     ]:
         optimizer = torch.optim.Adam(network.parameters(), lr=1e-3, fused=True)
+        foreach = torch.optim.Adam(network.parameters(), lr=1e-3, foreach=True)
         network(inputs).pow(2).mean().backward()  # the gradients stay in place
         adam = FusedAdamStep(optimizer)
         adam.step()
+        calls[f"{name}: torch.optim.Adam(foreach=True).step"] = foreach.step
         calls[f"{name}: torch.optim.Adam(fused=True).step"] = optimizer.step
         calls[f"{name}: FusedAdamStep.step"] = adam.step
     entry = buffer[0]
@@ -129,8 +136,8 @@ def main() -> None:
     torch.set_num_threads(1)
     transitions = record(args.method, args.seed, args.steps)
     updaters = {
-        "hot path": make_updater(args.method, args.seed, general=False),
-        "general path": make_updater(args.method, args.seed, general=True),
+        "hot path": make_updater(args.method, args.seed, fast_path=True),
+        "general path": make_updater(args.method, args.seed, fast_path=False),
     }
     spent = dict.fromkeys(updaters, 0.0)
     # one generator state per updater: both draw the same mini-batches

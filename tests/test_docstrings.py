@@ -6,13 +6,16 @@ import importlib
 import pytest
 
 MODULES = [
+    "torchrl_coach._loss_base",
     "torchrl_coach.adam_step",
     "torchrl_coach.buffer",
     "torchrl_coach.corrective_loss",
     "torchrl_coach.human_model_loss",
+    "torchrl_coach.masked_adam",
     "torchrl_coach.teacher_transform",
     "torchrl_coach.teachers",
     "torchrl_coach.updater",
+    "torchrl_coach.vectorized",
 ]
 
 

@@ -5,7 +5,7 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_coach import CoachUpdater, make_correction_buffer, make_human_model, make_policy
-from torchrl_coach.updater import plan_step
+from torchrl_coach.updater import FastPath, plan_step
 
 H = torch.tensor([1.0, 0.0, -1.0])
 ZERO = torch.zeros(3)
@@ -17,7 +17,7 @@ def transition(h):
     return td
 
 
-def make(method, b=3, batch_size=2):
+def make(method, b=3, batch_size=2, fast_path=True):
     torch.manual_seed(0)
     policy, human_model = make_policy(5, 3), make_human_model(5, 3)
     updater = CoachUpdater(
@@ -27,6 +27,7 @@ def make(method, b=3, batch_size=2):
         buffer=make_correction_buffer(100, batch_size=batch_size),
         error_magnitude=0.1,
         buffer_sampling_rate=b,
+        fast_path=fast_path,
     )
     sampled_at = []
     sample = updater._sample  # every mini-batch is drawn here
@@ -159,27 +160,11 @@ def test_state_dict_round_trip():
         c.load_state_dict(a.state_dict())
 
 
-class _TorchAdam:
-    """torch.optim's own zero_grad/step, in place of FusedAdamStep."""
-
-    def __init__(self, optimizer):
-        self.optimizer = optimizer
-
-    def zero_grad(self):
-        self.optimizer.zero_grad(set_to_none=True)
-
-    def step(self):
-        self.optimizer.step()
-
-
-def _run_updates(method, tensor_path):
-    updater, _ = make(method, b=3, batch_size=2)
-    if not tensor_path:
-        # every update through the loss modules' forward and torch.optim's step
-        updater._fast = False
-        updater._plain_buffer = False
-        updater._adam_steps = {k: _TorchAdam(a.optimizer) for k, a in updater._adam_steps.items()}
-    assert updater._fast == tensor_path
+def _run_updates(method, fast_path):
+    # fast_path=False: every update through the loss modules' forward, buffer.add and
+    # buffer.sample, and torch.optim's step
+    updater, _ = make(method, b=3, batch_size=2, fast_path=fast_path)
+    assert updater.fast_path == FastPath(fast_path, fast_path, fast_path)
     torch.manual_seed(1)
     steps = [transition(h) for h in SEQUENCE * 4]
     torch.manual_seed(2)  # the buffer's sampling draws
@@ -218,7 +203,7 @@ def test_modules_other_than_plain_tensordict_modules_take_the_losses_path():
         buffer=make_correction_buffer(100, batch_size=2),
         error_magnitude=0.1,
     )
-    assert not updater._fast
+    assert updater.fast_path == FastPath(networks=False, buffer=True, adam=True)
     for h in SEQUENCE:
         updater.step(transition(h))
     assert updater.counts["single"] == 5 and updater.counts["policy_batch"] > 0
@@ -231,11 +216,11 @@ def test_a_buffer_with_a_transform_or_another_sampler_is_used_through_its_own_ca
     def updater_with(buffer):
         return CoachUpdater("d_coach", policy=make_policy(5, 3), buffer=buffer, error_magnitude=0.1)
 
-    assert updater_with(make_correction_buffer(100, batch_size=2))._plain_buffer
+    assert updater_with(make_correction_buffer(100, batch_size=2)).fast_path.buffer
     with_transform = make_correction_buffer(100, batch_size=2)
     with_transform.append_transform(Transform())  # an identity, but a transform
     updater = updater_with(with_transform)
-    assert not updater._plain_buffer
+    assert updater.fast_path == FastPath(networks=True, buffer=False, adam=True)
     for h in SEQUENCE:
         updater.step(transition(h))
     assert updater.counts["policy_batch"] > 0 and len(with_transform) == 5
@@ -243,7 +228,7 @@ def test_a_buffer_with_a_transform_or_another_sampler_is_used_through_its_own_ca
         storage=LazyTensorStorage(100), sampler=SamplerWithoutReplacement(), batch_size=2
     )
     updater = updater_with(without_replacement)
-    assert not updater._plain_buffer
+    assert not updater.fast_path.buffer
     for h in SEQUENCE:
         updater.step(transition(h))
     assert updater.counts["policy_batch"] > 0 and len(without_replacement) == 5

@@ -24,7 +24,6 @@ from torchrl_coach.vectorized import (
     StackedMLP,
     VectorizedCoachUpdater,
     build_vectorized_run,
-    per_run_loss,
     sampling_generator,
 )
 
@@ -94,6 +93,9 @@ def test_stacked_buffer_samples_what_the_single_run_buffer_samples():
 
 
 def test_per_run_loss_is_the_single_run_loss():
+    def per_run_loss(predicted, target):  # the loss of each of the stacked runs
+        return human_model_loss(predicted, target, run_dims=1)
+
     predicted, target = torch.randn(5, 20, 4), torch.randn(5, 20, 4)
     want = torch.stack([human_model_loss(p, t) for p, t in zip(predicted, target)])
     assert torch.equal(per_run_loss(predicted, target), want)

@@ -1,12 +1,18 @@
-"""The step of a fused ``torch.optim.Adam`` without its per-call bookkeeping.
+"""Torch's fused Adam kernel, called from one place, and a fused Adam's step without
+its per-call bookkeeping.
 
-``Adam(fused=True).step()`` spends some 60-75 us per call in Python (gathering
+:func:`fused_adam_` is the one call of the kernel behind
+``torch.optim.Adam(fused=True)`` (``torch._fused_adam_``, a private op) in this
+package; :class:`FusedAdamStep` and :class:`~torchrl_coach.masked_adam.MaskedAdam`
+both go through it.
+
+``Adam(fused=True).step()`` spends a fixed time per call in Python (gathering
 its tensor lists, grouping them by device and dtype, profiler hooks) whatever
-the network's size: more than the kernel itself for the thesis' policy, about
-half the kernel's time for its human model (``benchmarks/bench_updater.py``), and
-D-COACH / BD-COACH make two or three such steps at most time steps. :class:`FusedAdamStep` gathers the lists
-once and calls the same kernel, ``torch._fused_adam_``, the way
-``torch.optim.adam._fused_adam`` does. Nothing of Adam's arithmetic is
+the network's size, and D-COACH / BD-COACH make two or three such steps at
+most time steps of networks as small as the thesis'
+(``benchmarks/bench_updater.py`` times both steps on both networks).
+:class:`FusedAdamStep` gathers the lists once and calls the same kernel the
+way ``torch.optim.adam._fused_adam`` does. Nothing of Adam's arithmetic is
 rewritten: the optimizer keeps its state, its ``state_dict`` and its
 hyper-parameters (read at every step), and the parameters come out the same
 bit for bit (tested).
@@ -15,6 +21,45 @@ bit for bit (tested).
 from __future__ import annotations
 
 import torch
+
+
+def fused_adam_(
+    params: list[torch.Tensor],
+    grads: list[torch.Tensor],
+    exp_avgs: list[torch.Tensor],
+    exp_avg_sqs: list[torch.Tensor],
+    steps: list[torch.Tensor],
+    *,
+    lr: float,
+    beta1: float,
+    beta2: float,
+    eps: float,
+    weight_decay: float = 0.0,
+) -> None:
+    """One Adam step, in place, with the kernel of ``torch.optim.Adam(fused=True)``.
+
+    ``steps`` (one float32 count per tensor, as the fused Adam keeps them) must
+    already count this step: the caller advances them, as
+    ``torch.optim.adam._fused_adam`` does before calling the kernel. No amsgrad,
+    no maximize, no gradient scaling.
+    """
+    torch._fused_adam_(
+        params,
+        grads,
+        exp_avgs,
+        exp_avg_sqs,
+        [],
+        steps,
+        amsgrad=False,
+        lr=lr,
+        beta1=beta1,
+        beta2=beta2,
+        weight_decay=weight_decay,
+        eps=eps,
+        maximize=False,
+        grad_scale=None,
+        found_inf=None,
+    )
 
 
 class FusedAdamStep:
@@ -81,22 +126,17 @@ class FusedAdamStep:
         group = self.optimizer.param_groups[0]
         beta1, beta2 = group["betas"]
         torch._foreach_add_(steps, 1)
-        torch._fused_adam_(
+        fused_adam_(
             self.params,
             grads,
             exp_avgs,
             exp_avg_sqs,
-            [],
             steps,
-            amsgrad=False,
             lr=group["lr"],
             beta1=beta1,
             beta2=beta2,
-            weight_decay=group["weight_decay"],
             eps=group["eps"],
-            maximize=False,
-            grad_scale=None,
-            found_inf=None,
+            weight_decay=group["weight_decay"],
         )
 
     def _gather(self) -> None:

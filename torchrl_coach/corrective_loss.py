@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -10,7 +11,7 @@ from tensordict.nn import TensorDictModule, dispatch
 from tensordict.utils import NestedKey
 from torchrl.data import TensorSpec
 
-from torchrl_coach._loss_base import CoachLossBase, half_mean_squared_error
+from torchrl_coach._loss_base import CoachLossBase, Reduction, half_squared_error
 
 
 def corrective_target(
@@ -22,6 +23,66 @@ def corrective_target(
 ) -> torch.Tensor:
     """The COACH label ``a_target = clip(a + e * h, low, high)`` (Algorithm 3, lines 8-9)."""
     return torch.clamp(action + error_magnitude * feedback, low, high)
+
+
+def corrective_policy_loss(
+    predicted_action: torch.Tensor,
+    action: torch.Tensor,
+    feedback: torch.Tensor,
+    error_magnitude: torch.Tensor | float,
+    low: torch.Tensor | float,
+    high: torch.Tensor | float,
+    *,
+    reduction: Reduction = "mean",
+    run_dims: int = 0,
+) -> torch.Tensor:
+    """``0.5 * mean((pi(s) - clip(a + e h))^2)`` on tensors, the target detached.
+
+    The single update and D-COACH's batch update (``(a, h)`` from the data).
+    ``reduction`` and ``run_dims`` as in :func:`~torchrl_coach._loss_base.half_squared_error`.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_coach.corrective_loss import corrective_policy_loss
+        >>> predicted = torch.tensor([[0.2, -0.4]])
+        >>> action, feedback = torch.tensor([[0.0, 0.5]]), torch.tensor([[1.0, -1.0]])
+        >>> corrective_policy_loss(predicted, action, feedback, 0.3, -1.0, 1.0)
+        tensor(0.0925)
+    """
+    with torch.no_grad():
+        target = corrective_target(action, feedback, error_magnitude, low, high)
+    return half_squared_error(predicted_action, target, reduction=reduction, run_dims=run_dims)
+
+
+def policy_loss_from_human_model(
+    predicted_action: torch.Tensor,
+    human_model: Callable[[torch.Tensor], torch.Tensor],
+    error_magnitude: torch.Tensor | float,
+    low: torch.Tensor | float,
+    high: torch.Tensor | float,
+    *,
+    reduction: Reduction = "mean",
+    run_dims: int = 0,
+) -> torch.Tensor:
+    """BD-COACH's batch update of the policy (Algorithm 4, lines 15-17) on tensors.
+
+    ``a = pi(s)`` (detached) and ``h = H(s, a)``: ``human_model(a)`` returns the
+    human model's feedback for the replayed states at the actions ``a``. It is
+    only read, never trained, here. Then :func:`corrective_policy_loss`.
+    """
+    with torch.no_grad():
+        action = predicted_action.detach()
+        feedback = human_model(action)
+    return corrective_policy_loss(
+        predicted_action,
+        action,
+        feedback,
+        error_magnitude,
+        low,
+        high,
+        reduction=reduction,
+        run_dims=run_dims,
+    )
 
 
 def _as_vector(value: torch.Tensor | float | list[float], name: str) -> torch.Tensor:
@@ -37,30 +98,37 @@ class CorrectivePolicyLoss(CoachLossBase):
     ``loss_policy = 0.5 * mean((pi(s) - a_target)^2)`` with the detached target
     ``a_target = clip(a + e * h, low, high)``. Where ``(a, h)`` come from:
 
-    * without a human model: from the tensordict (the executed action at
-      ``"action"`` and the feedback at ``"feedback"``). This is the single
-      update at a corrected step, and D-COACH's policy-independent batch update
-      from the corrections buffer.
+    * without a human model: from the tensordict (the executed action at the
+      ``action`` key and the feedback at the ``feedback`` key). This is the
+      single update at a corrected step, and D-COACH's policy-independent
+      batch update from the corrections buffer.
     * with a human model: from the current policy and the human model,
       ``a = pi(s)`` and ``h = H(s, a)``, for the replayed states only. This is
       BD-COACH's policy-dependent batch update (Algorithm 4, lines 15-17); the
       human model is not trained by this loss.
 
+    The arithmetic is :func:`corrective_policy_loss` and
+    :func:`policy_loss_from_human_model`, which updaters also call on tensors.
+
     Args:
-        actor_network: the policy, reading ``"observation"`` and writing the
-            action key.
+        actor_network: the policy, reading the state (its ``in_keys``) and
+            writing the action at the ``action`` key.
 
     Keyword Args:
         error_magnitude: ``e``, a positive scalar or one value per action dimension.
         action_spec: the action's bounded spec; its bounds clip the target.
             Without it, ``action_low``/``action_high`` are used.
         action_low, action_high: bounds of the target. Default to -1 and 1.
-        human_model: BD-COACH's human model, to label replayed states.
+        human_model: BD-COACH's human model, to label replayed states. It reads
+            the state and the ``action`` key and writes the ``predicted_feedback`` key.
         functional: whether the modules are functionalized (parameters held
             in ``actor_network_params``/``human_model_params``, swappable and
             stackable with ``to_module``/``vmap``, as in TorchRL's losses).
             ``False`` calls the modules as they are, saving the parameter swap
             on the per-step hot path. Defaults to ``True``.
+        reduction: ``"mean"`` (the thesis' loss, the default), ``"sum"``, or
+            ``"none"`` (one value per element of ``(batch, action)``), as in
+            TorchRL's losses.
 
     Examples:
         >>> import torch
@@ -75,6 +143,16 @@ class CorrectivePolicyLoss(CoachLossBase):
         ...     batch_size=[1],
         ... )
         >>> loss(step)["loss_policy"].backward()
+
+        Other keys, the TorchRL way:
+
+        >>> policy = make_policy(6, 4, observation_key="obs", action_key="act")
+        >>> loss = CorrectivePolicyLoss(policy, error_magnitude=0.1, reduction="none")
+        >>> loss.set_keys(action="act", feedback="h")
+        >>> step = TensorDict(obs=torch.randn(1, 6), act=torch.zeros(1, 4),
+        ...                   h=torch.ones(1, 4), batch_size=[1])
+        >>> loss(step)["loss_policy"].shape
+        torch.Size([1, 4])
     """
 
     @dataclass
@@ -99,10 +177,8 @@ class CorrectivePolicyLoss(CoachLossBase):
 
     actor_network: TensorDictModule
     actor_network_params: TensorDictParams | None
-    target_actor_network_params: TensorDictParams | None
     human_model: TensorDictModule | None
     human_model_params: TensorDictParams | None
-    target_human_model_params: TensorDictParams | None
 
     def __init__(
         self,
@@ -114,8 +190,9 @@ class CorrectivePolicyLoss(CoachLossBase):
         action_high: torch.Tensor | float = 1.0,
         human_model: TensorDictModule | None = None,
         functional: bool = True,
+        reduction: Reduction | None = None,
     ) -> None:
-        super().__init__(functional=functional)
+        super().__init__(functional=functional, reduction=reduction)
         e = _as_vector(error_magnitude, "error_magnitude")
         if not bool((e > 0).all()) or not bool(torch.isfinite(e).all()):
             raise ValueError(f"error_magnitude (e) must be > 0, got {error_magnitude}.")
@@ -134,34 +211,39 @@ class CorrectivePolicyLoss(CoachLossBase):
     @property
     def in_keys(self) -> list[NestedKey]:
         keys = list(self.actor_network.in_keys)
-        if not self.uses_human_model:
+        if self.uses_human_model:  # the states the human model reads besides the action
+            keys += [k for k in self._human_model_state_keys() if k not in keys]
+        else:
             keys += [self.tensor_keys.action, self.tensor_keys.feedback]
         return keys
 
-    def target(self, tensordict: TensorDictBase, policy_action: torch.Tensor) -> torch.Tensor:
-        """The detached target ``clip(a + e * h)`` for the states in ``tensordict``."""
-        with torch.no_grad():
-            if self.uses_human_model:
-                action = policy_action.detach()
-                inputs = tensordict.select(
-                    *(k for k in self.human_model.in_keys if k != self.tensor_keys.action)
-                )
-                inputs.set(self.tensor_keys.action, action)
-                # no_grad: the human model is only read here, never trained.
-                with self._params("human_model"):
-                    feedback = self.human_model(inputs).get(self.tensor_keys.predicted_feedback)
-            else:
-                action = tensordict.get(self.tensor_keys.action)
-                feedback = tensordict.get(self.tensor_keys.feedback)
-            return corrective_target(
-                action, feedback, self.error_magnitude, self.action_low, self.action_high
-            )
+    def _human_model_state_keys(self) -> list[NestedKey]:
+        return [k for k in self.human_model.in_keys if k != self.tensor_keys.action]
+
+    def _human_model_feedback(self, tensordict: TensorDictBase, action: torch.Tensor):
+        """``H(s, a)`` for the states in ``tensordict`` at the actions ``action``."""
+        inputs = tensordict.select(*self._human_model_state_keys())
+        inputs.set(self.tensor_keys.action, action)
+        with self._params("human_model"):
+            return self.human_model(inputs).get(self.tensor_keys.predicted_feedback)
 
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         inputs = tensordict.select(*self.actor_network.in_keys)
         with self._params("actor_network"):
             predicted = self.actor_network(inputs).get(self.tensor_keys.action)
-        target = self.target(tensordict, predicted)
-        loss = half_mean_squared_error(predicted, target)
+        bounds = (self.error_magnitude, self.action_low, self.action_high)
+        if self.uses_human_model:
+            loss = policy_loss_from_human_model(
+                predicted,
+                lambda action: self._human_model_feedback(tensordict, action),
+                *bounds,
+                reduction=self.reduction,
+            )
+        else:
+            action = tensordict.get(self.tensor_keys.action)
+            feedback = tensordict.get(self.tensor_keys.feedback)
+            loss = corrective_policy_loss(
+                predicted, action, feedback, *bounds, reduction=self.reduction
+            )
         return TensorDict({"loss_policy": loss}, batch_size=[])

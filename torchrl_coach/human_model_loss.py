@@ -9,7 +9,7 @@ from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModule, dispatch
 from tensordict.utils import NestedKey
 
-from torchrl_coach._loss_base import CoachLossBase, half_mean_squared_error
+from torchrl_coach._loss_base import CoachLossBase, Reduction, half_squared_error
 
 
 class HumanModelLoss(CoachLossBase):
@@ -29,6 +29,11 @@ class HumanModelLoss(CoachLossBase):
             be swapped or stacked with ``to_module``/``vmap``). ``False`` calls
             the module as it is, which saves the parameter swap at every call
             on the per-step hot path. Defaults to ``True``.
+        reduction: ``"mean"`` (the thesis' loss, the default), ``"sum"``, or
+            ``"none"`` (one value per element of ``(batch, action)``), as in
+            TorchRL's losses.
+
+    The arithmetic is :func:`human_model_loss`, which updaters also call on tensors.
 
     Examples:
         >>> import torch
@@ -67,10 +72,15 @@ class HumanModelLoss(CoachLossBase):
 
     human_model: TensorDictModule
     human_model_params: TensorDictParams | None
-    target_human_model_params: TensorDictParams | None
 
-    def __init__(self, human_model: TensorDictModule, *, functional: bool = True) -> None:
-        super().__init__(functional=functional)
+    def __init__(
+        self,
+        human_model: TensorDictModule,
+        *,
+        functional: bool = True,
+        reduction: Reduction | None = None,
+    ) -> None:
+        super().__init__(functional=functional, reduction=reduction)
         self._register(human_model, "human_model")
 
     @property
@@ -83,10 +93,19 @@ class HumanModelLoss(CoachLossBase):
         inputs = tensordict.select(*self.human_model.in_keys)
         with self._params("human_model"):
             predicted = self.human_model(inputs).get(self.tensor_keys.predicted_feedback)
-        loss = human_model_loss(predicted, feedback)
+        loss = human_model_loss(predicted, feedback, reduction=self.reduction)
         return TensorDict({"loss_human_model": loss}, batch_size=[])
 
 
-def human_model_loss(predicted: torch.Tensor, feedback: torch.Tensor) -> torch.Tensor:
-    """``0.5 * mean((H(s, a) - h)^2)``."""
-    return half_mean_squared_error(predicted, feedback)
+def human_model_loss(
+    predicted_feedback: torch.Tensor,
+    feedback: torch.Tensor,
+    *,
+    reduction: Reduction = "mean",
+    run_dims: int = 0,
+) -> torch.Tensor:
+    """``0.5 * mean((H(s, a) - h)^2)`` on tensors (Algorithm 4, line 14).
+
+    ``reduction`` and ``run_dims`` as in :func:`~torchrl_coach._loss_base.half_squared_error`.
+    """
+    return half_squared_error(predicted_feedback, feedback, reduction=reduction, run_dims=run_dims)

@@ -6,7 +6,7 @@ slices of a stacked tensor and leave the others alone. A zero gradient is not
 independent runs stacked in one tensor need a mask. This class keeps the
 optimizer state stacked like the parameters and, at each step, hands the
 slices of the chosen runs to the fused Adam kernel that
-``torch.optim.Adam(fused=True)`` calls (``torch._fused_adam_``). Nothing of
+``torch.optim.Adam(fused=True)`` calls (:func:`~torchrl_coach.adam_step.fused_adam_`). Nothing of
 Adam's arithmetic is rewritten here: each run gets exactly the update an
 optimizer of its own would make (bit for bit, tested), and the slices of the
 other runs are never written.
@@ -18,6 +18,8 @@ from collections.abc import Sequence
 from typing import Any
 
 import torch
+
+from torchrl_coach.adam_step import fused_adam_
 
 
 class MaskedAdam:
@@ -99,25 +101,19 @@ class MaskedAdam:
                 steps.append(sv[j][r])
                 flat_grads.append(g_runs[pos])
         # What torch.optim.adam._fused_adam does, with the step counts of all
-        # the chosen runs advanced in one op: torch's _foreach_add_ over one
-        # 0-d view per (parameter, run) costs more than the Adam kernel here.
+        # the chosen runs advanced in one indexed op rather than torch's
+        # _foreach_add_ over one 0-d view per (parameter, run).
         self._steps[:, index] += 1
-        torch._fused_adam_(
+        fused_adam_(
             params,
             flat_grads,
             exp_avgs,
             exp_avg_sqs,
-            [],
             steps,
-            amsgrad=False,
             lr=self.lr,
             beta1=self.betas[0],
             beta2=self.betas[1],
-            weight_decay=0.0,
             eps=self.eps,
-            maximize=False,
-            grad_scale=None,
-            found_inf=None,
         )
 
     def state_dict(self) -> dict[str, Any]:
@@ -134,14 +130,3 @@ class MaskedAdam:
         for dst, src in zip(self.exp_avg_sq, state["exp_avg_sq"], strict=True):
             dst.copy_(src)
         self._steps.copy_(state["steps"])
-
-    def run_state(self, run: int) -> dict[str, Any]:
-        """Run ``run``'s state, laid out like ``torch.optim.Adam.state_dict()["state"]``."""
-        return {
-            j: {
-                "step": self._steps[j, run].clone(),
-                "exp_avg": self.exp_avg[j][run].clone(),
-                "exp_avg_sq": self.exp_avg_sq[j][run].clone(),
-            }
-            for j in range(len(self.params))
-        }

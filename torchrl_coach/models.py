@@ -19,8 +19,8 @@ def make_policy(
     *,
     num_cells: Sequence[int] = POLICY_CELLS,
     activation_class: type[nn.Module] = nn.Tanh,
-    observation_key: str = "observation",
-    action_key: str = "action",
+    observation_key: NestedKey = "observation",
+    action_key: NestedKey = "action",
 ) -> TensorDictModule:
     """The deterministic policy ``pi(s)``: an MLP with tanh hidden layers and a tanh output
     (``activate_last_layer``).
@@ -43,9 +43,9 @@ def make_human_model(
     *,
     num_cells: Sequence[int] = HUMAN_MODEL_CELLS,
     activation_class: type[nn.Module] = nn.Tanh,
-    observation_key: str = "observation",
-    action_key: str = "action",
-    predicted_feedback_key: str = "predicted_feedback",
+    observation_key: NestedKey = "observation",
+    action_key: NestedKey = "action",
+    predicted_feedback_key: NestedKey = "predicted_feedback",
 ) -> TensorDictModule:
     """The human model ``H(s, a)``: predicted feedback per action dimension, in ``[-1, 1]``."""
     mlp = MLP(

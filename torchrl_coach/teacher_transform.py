@@ -30,8 +30,14 @@ class TeacherTransform(Transform):
 
     Args:
         teacher: who gives the feedback (a simulated oracle teacher, a person...).
-        feedback_key: where to write ``h``. Defaults to ``"feedback"``.
-        action_key: the action the teacher judges. Defaults to ``"action"``.
+        feedback_key: where to write ``h``. Defaults to ``"feedback"``; give
+            :class:`~torchrl_coach.CoachUpdater` the same ``feedback_key``.
+        action_key: the action the teacher judges, as the env this transform
+            wraps names it. Defaults to ``"action"``. In a
+            :class:`~torchrl.envs.transforms.Compose`, the teacher sees the
+            action the base env receives (a transform's step reads the input
+            as the env below it names it), so place this transform before a
+            ``RenameTransform`` of the action.
 
     Examples:
         >>> import torch

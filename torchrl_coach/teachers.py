@@ -67,7 +67,14 @@ class Teacher(abc.ABC):
         """Feedback for the step(s) in ``tensordict``, shaped like the action."""
 
     def __call__(self, tensordict: TensorDictBase) -> torch.Tensor:
-        action = tensordict.get(self.action_key)
+        action = tensordict.get(self.action_key, None)
+        if action is None:
+            raise KeyError(
+                f"{type(self).__name__} judges the action at {self.action_key!r}, which this "
+                f"step does not hold (it holds {sorted(map(str, tensordict.keys(True, True)))}). "
+                "A TeacherTransform sees the action under the base env's name: place it "
+                "before any transform that renames the action."
+            )
         h = self._feedback(tensordict).to(action.dtype)
         if h.shape != action.shape:
             raise ValueError(

@@ -15,14 +15,16 @@ from typing import Any, Literal
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
-from tensordict.utils import NestedKey
+from tensordict.utils import NestedKey, unravel_key
 from torchrl.data import RandomSampler, TensorDictReplayBuffer, TensorSpec
 
-from torchrl_coach._loss_base import half_mean_squared_error
 from torchrl_coach.adam_step import FusedAdamStep
-from torchrl_coach.buffer import CORRECTION_KEYS
-from torchrl_coach.corrective_loss import CorrectivePolicyLoss, corrective_target
-from torchrl_coach.human_model_loss import HumanModelLoss
+from torchrl_coach.corrective_loss import (
+    CorrectivePolicyLoss,
+    corrective_policy_loss,
+    policy_loss_from_human_model,
+)
+from torchrl_coach.human_model_loss import HumanModelLoss, human_model_loss
 from torchrl_coach.models import plain_network
 
 METHODS = ("d_coach", "bd_coach")
@@ -93,11 +95,112 @@ def check_update_settings(
             raise ValueError(f"{name} must be > 0, got {lr}.")
 
 
+def check_feedback_key(feedback_key: NestedKey) -> NestedKey:
+    """The feedback key as TeacherTransform takes it: the entry under ``"next"``.
+
+    A key that starts with ``"next"`` is refused rather than read at
+    ``("next", "next", ...)``.
+    """
+    key = unravel_key(feedback_key)
+    parts = key if isinstance(key, tuple) else (key,)
+    if parts[0] == "next":
+        raise ValueError(
+            f"feedback_key={feedback_key!r}: name the entry under 'next', as "
+            f"TeacherTransform(feedback_key=...) does (h_t is read at ('next', feedback_key)); "
+            f"pass {unravel_key(parts[1:])!r}."
+        )
+    return key
+
+
+def check_module_keys(
+    policy: TensorDictModule,
+    human_model: TensorDictModule | None,
+    *,
+    observation_key: NestedKey,
+    action_key: NestedKey,
+    predicted_feedback_key: NestedKey,
+) -> None:
+    """Raises ``ValueError`` where the networks do not read and write the updater's keys.
+
+    A buffer entry holds ``s`` at ``observation_key`` and ``a`` at ``action_key``
+    only, so the policy must read ``observation_key`` alone and the human model
+    nothing else than those two.
+    """
+    policy_in = [unravel_key(k) for k in policy.in_keys]
+    if policy_in != [observation_key]:
+        fix = (
+            f"pass observation_key={policy_in[0]!r}"
+            if len(policy_in) == 1
+            else "let the policy read one entry (e.g. its inputs concatenated by "
+            "TorchRL's CatTensors transform)"
+        )
+        raise ValueError(
+            f"the policy reads {list(policy.in_keys)}, the corrections store s_t at "
+            f"observation_key={observation_key!r} only: {fix}."
+        )
+    if action_key not in [unravel_key(k) for k in policy.out_keys]:
+        raise ValueError(
+            f"the policy writes {list(policy.out_keys)}, not action_key={action_key!r}."
+        )
+    if human_model is None:
+        return
+    allowed = {observation_key, action_key}
+    if not set(unravel_key(k) for k in human_model.in_keys) <= allowed:
+        raise ValueError(
+            f"the human model reads {list(human_model.in_keys)}; the corrections hold "
+            f"{observation_key!r} (observation_key) and {action_key!r} (action_key) only."
+        )
+    if predicted_feedback_key not in [unravel_key(k) for k in human_model.out_keys]:
+        raise ValueError(
+            f"the human model writes {list(human_model.out_keys)}, not "
+            f"predicted_feedback_key={predicted_feedback_key!r}."
+        )
+
+
 def _adam(params, lr: float) -> torch.optim.Adam:
-    # The fused kernel makes one Adam step on the (512, 512) human model about
-    # 4x cheaper on CPU than the default for-each implementation; at batch 20
-    # the optimizer step otherwise costs more than the forward and backward.
+    # The fused kernel: at batch 20 the default for-each implementation's step
+    # costs more than the forward and backward of the human model
+    # (benchmarks/bench_updater.py times both implementations).
     return torch.optim.Adam(params, lr=lr, fused=True)
+
+
+class _OptimizerStep:
+    """``zero_grad``/``step`` of the optimizer itself (``fast_path=False``)."""
+
+    def __init__(self, optimizer: torch.optim.Optimizer) -> None:
+        self.optimizer = optimizer
+
+    def zero_grad(self) -> None:
+        self.optimizer.zero_grad(set_to_none=True)
+
+    def step(self) -> None:
+        self.optimizer.step()
+
+    def reset(self) -> None:
+        pass  # nothing gathered
+
+
+@dataclass(frozen=True)
+class FastPath:
+    """Which parts of :class:`CoachUpdater`'s fast path are in use.
+
+    Attributes:
+        networks: the updates call the networks inside the policy and the
+            human model on tensors, with the losses' functions
+            (:func:`~torchrl_coach.corrective_loss.corrective_policy_loss`...),
+            rather than the loss modules' tensordict ``forward``. Needs plain
+            ``TensorDictModule`` modules reading the updater's keys.
+        buffer: corrections are written by the buffer's writer and mini-batches
+            drawn by its sampler from its storage, rather than ``buffer.add``
+            and ``buffer.sample``. Needs a uniform ``RandomSampler`` and no
+            buffer transform.
+        adam: Adam's steps are :class:`~torchrl_coach.adam_step.FusedAdamStep`'s,
+            rather than ``optimizer.step()``.
+    """
+
+    networks: bool = False
+    buffer: bool = False
+    adam: bool = False
 
 
 class CoachUpdater:
@@ -120,16 +223,32 @@ class CoachUpdater:
 
     Args:
         method: ``"d_coach"`` or ``"bd_coach"``.
-        policy: the policy module (also the one acting in the environment).
+        policy: the policy module (also the one acting in the environment),
+            reading ``observation_key`` and writing ``action_key``.
         buffer: the corrections buffer (see :func:`~torchrl_coach.make_correction_buffer`).
         error_magnitude: ``e``, scalar or one value per action dimension.
         action_spec: bounds that clip the corrected actions.
-        human_model: ``H(s, a)``, required for BD-COACH.
+        human_model: ``H(s, a)``, required for BD-COACH, reading
+            ``observation_key`` and ``action_key`` and writing ``predicted_feedback_key``.
         buffer_sampling_rate: ``b``, steps between scheduled batch updates (thesis: 10).
         policy_lr, human_model_lr: Adam learning rates (thesis: 1e-3 both).
         observation_key, action_key: where ``s_t`` and ``a_t`` are in a step.
-        feedback_key: where ``h_t`` is in a step (as the teacher transform
-            writes it: ``("next", "feedback")``).
+        feedback_key: ``h_t`` is read at ``("next", feedback_key)`` of a step,
+            where :class:`~torchrl_coach.TeacherTransform` with the same
+            ``feedback_key`` writes it. Defaults to ``"feedback"``.
+        predicted_feedback_key: where the human model writes ``H(s, a)``.
+        fast_path: ``True`` (the default) makes the same updates, bit for bit
+            (tested), with less per-call work wherever the pieces allow it:
+            networks called on tensors, the buffer's writer and sampler, Adam
+            stepped by :class:`~torchrl_coach.adam_step.FusedAdamStep` (see
+            :class:`FastPath`; :attr:`fast_path` says which parts apply).
+            ``False`` makes every update through the loss modules' ``forward``,
+            ``buffer.add``/``buffer.sample`` and ``optimizer.step()``, as a
+            loop of one's own with TorchRL's pieces would.
+
+    Each buffer entry holds ``s_t`` at ``observation_key``, ``a_t`` at
+    ``action_key`` and ``h_t`` at ``feedback_key``; the losses read those keys
+    (their ``set_keys`` is called here).
 
     Examples:
         >>> import torch
@@ -146,6 +265,8 @@ class CoachUpdater:
         {'corrected': True, 'single_update': True, 'human_model_update': False, 'policy_batch_update': 0}
         >>> updater.step(step)["human_model_update"]
         True
+        >>> updater.fast_path
+        FastPath(networks=True, buffer=True, adam=True)
     """
 
     def __init__(
@@ -162,7 +283,9 @@ class CoachUpdater:
         human_model_lr: float = 1e-3,
         observation_key: NestedKey = "observation",
         action_key: NestedKey = "action",
-        feedback_key: NestedKey = ("next", "feedback"),
+        feedback_key: NestedKey = "feedback",
+        predicted_feedback_key: NestedKey = "predicted_feedback",
+        fast_path: bool = True,
     ) -> None:
         self.method = check_method(method)
         if self.method == "bd_coach" and human_model is None:
@@ -173,18 +296,33 @@ class CoachUpdater:
         self.buffer = buffer
         self._buffer_device = getattr(buffer.storage, "device", None)
         self.b = buffer_sampling_rate
-        self.observation_key = observation_key
-        self.action_key = action_key
-        self.feedback_key = feedback_key
+        self.observation_key = unravel_key(observation_key)
+        self.action_key = unravel_key(action_key)
+        self.feedback_key = check_feedback_key(feedback_key)
+        self._next_feedback_key = unravel_key(("next", self.feedback_key))
+        self.predicted_feedback_key = unravel_key(predicted_feedback_key)
+        check_module_keys(
+            policy,
+            self.human_model,
+            observation_key=self.observation_key,
+            action_key=self.action_key,
+            predicted_feedback_key=self.predicted_feedback_key,
+        )
+        # What a buffer entry holds, in this order: (s, a, h).
+        self._entry_keys = (self.observation_key, self.action_key, self.feedback_key)
 
         # functional=False: the losses call the very modules that act in the
         # environment, with no parameter swap on every update.
         self.policy_loss = CorrectivePolicyLoss(
             policy, error_magnitude=error_magnitude, action_spec=action_spec, functional=False
         )
+        self.policy_loss.set_keys(action=self.action_key, feedback=self.feedback_key)
         self.policy_optimizer = _adam(policy.parameters(), policy_lr)
         if self.human_model is not None:
             self.human_model_loss = HumanModelLoss(self.human_model, functional=False)
+            self.human_model_loss.set_keys(
+                feedback=self.feedback_key, predicted_feedback=self.predicted_feedback_key
+            )
             self.policy_batch_loss = CorrectivePolicyLoss(
                 policy,
                 error_magnitude=error_magnitude,
@@ -192,50 +330,59 @@ class CoachUpdater:
                 human_model=self.human_model,
                 functional=False,
             )
+            self.policy_batch_loss.set_keys(
+                action=self.action_key, predicted_feedback=self.predicted_feedback_key
+            )
             self.human_model_optimizer = _adam(self.human_model.parameters(), human_model_lr)
         else:
             self.human_model_loss = None
             self.policy_batch_loss = self.policy_loss
             self.human_model_optimizer = None
+        loss = self.policy_loss
+        self._bounds = (loss.error_magnitude, loss.action_low, loss.action_high)
 
-        # The hot path. Where the networks are plain TensorDictModules reading the
-        # entries the buffer holds, the updates call the networks inside them on
-        # tensors: each loss call through its tensordict interface (select, key
-        # look-ups, an output tensordict) costs about as much again as a small
-        # network's forward. The arithmetic is the losses' own (corrective_target,
-        # half_mean_squared_error) and the result is the same bit for bit (tested).
+        # The fast path's networks: where the modules are plain TensorDictModules
+        # reading the buffer's entries, the updates call the networks inside them on
+        # tensors, skipping each loss call's tensordict plumbing (select, key look-ups,
+        # an output tensordict); the arithmetic is the same functions the losses call.
         # Other modules (e.g. a TensorDictSequential) go through the losses.
-        self._policy_net = plain_network(policy, ["observation"])
+        self._policy_net = plain_network(policy, [self.observation_key])
         self._human_model_net = None
         if self.human_model is not None:
-            self._human_model_net = plain_network(self.human_model, ["observation", "action"])
-        self._fast = self._policy_net is not None and (
+            self._human_model_net = plain_network(
+                self.human_model, [self.observation_key, self.action_key]
+            )
+        networks = self._policy_net is not None and (
             self.human_model is None or self._human_model_net is not None
         )
-
-        # Corrections written by the buffer's writer, and mini-batches drawn by its sampler
-        # from its storage: the same writes, draws and entries as buffer.add() and
-        # buffer.sample(), without the per-call bookkeeping of a general buffer (transforms,
-        # locks, prefetch, priorities, the index written into each entry), which takes twice
-        # as long as the write itself and about half as long as the draw
-        # (benchmarks/bench_updater.py). Only for a buffer like
+        # The fast path's buffer: the same writes, draws and entries as buffer.add() and
+        # buffer.sample(), without the per-call bookkeeping of a general buffer
+        # (transforms, locks, prefetch, priorities, the index written into each entry;
+        # benchmarks/bench_updater.py times both). Only for a buffer like
         # make_correction_buffer's: uniform sampler, no transforms.
         transform = getattr(buffer, "_transform", None)
-        self._plain_buffer = type(buffer.sampler) is RandomSampler and not (
+        plain_buffer = type(buffer.sampler) is RandomSampler and not (
             transform is not None and len(transform)
         )
-
+        self._fast_path = FastPath(
+            networks=fast_path and networks, buffer=fast_path and plain_buffer, adam=fast_path
+        )
         # The optimizers' steps without torch.optim's per-call bookkeeping (same kernel).
-        self._adam_steps = {
-            id(opt): FusedAdamStep(opt)
-            for opt in (self.policy_optimizer, self.human_model_optimizer)
-            if opt is not None
-        }
+        make_step = FusedAdamStep if fast_path else _OptimizerStep
+        self._policy_step = make_step(self.policy_optimizer)
+        self._human_model_step = (
+            None if self.human_model_optimizer is None else make_step(self.human_model_optimizer)
+        )
 
         self.t = 0
         self.counts = {"single": 0, "human_model": 0, "policy_batch": 0, "corrections": 0}
         self._loss_sums: dict[str, torch.Tensor] = {}
         self._loss_counts: dict[str, int] = {}
+
+    @property
+    def fast_path(self) -> FastPath:
+        """Which parts of the fast path this updater uses (all off with ``fast_path=False``)."""
+        return self._fast_path
 
     # --- the schedule ------------------------------------------------------------------
     @property
@@ -247,7 +394,7 @@ class CoachUpdater:
         if transition.numel() != 1:
             raise ValueError(
                 f"CoachUpdater.step takes one time step, got a batch of {transition.numel()}; "
-                "use update() for several steps in order."
+                "call it once per time step, in order."
             )
         self.t += 1
         correction = self._correction(transition)
@@ -272,34 +419,25 @@ class CoachUpdater:
             "policy_batch_update": int(plan.batch_before_append) + int(plan.batch_update),
         }
 
-    def update(self, transitions: TensorDictBase) -> list[dict[str, Any]]:
-        """Applies :meth:`step` to each time step of ``transitions``, in order."""
-        return [self.step(tr) for tr in transitions.reshape(-1).unbind(0)]
-
     # --- the updates -------------------------------------------------------------------
     def _correction(self, transition: TensorDictBase) -> TensorDictBase | None:
         """``(s_t, a_t, h_t)`` as one buffer entry, or ``None`` where ``h_t = 0``."""
-        h = transition.get(self.feedback_key)
+        h = transition.get(self._next_feedback_key)
         if not bool(h.any()):
             return None
         self.counts["corrections"] += 1
-        values = {
-            "observation": transition.get(self.observation_key),
-            "action": transition.get(self.action_key),
-            "feedback": h,
-        }
+        values = (transition.get(self.observation_key), transition.get(self.action_key), h)
         # Whatever the batch shape of a one-step transition ([] or [1]), store one entry.
         nb = transition.batch_dims
         # On the storage's device already: the buffer's add then skips a cast (TensorDict.to)
         # on every append.
         return TensorDict(
-            {k: v.reshape(v.shape[nb:]) for k, v in values.items()},
+            {k: v.reshape(v.shape[nb:]) for k, v in zip(self._entry_keys, values)},
             [],
             device=self._buffer_device,
         )
 
-    def _optimize(self, name: str, loss: torch.Tensor, optimizer: torch.optim.Optimizer) -> None:
-        adam = self._adam_steps[id(optimizer)]
+    def _optimize(self, name: str, loss: torch.Tensor, adam: FusedAdamStep | _OptimizerStep):
         adam.zero_grad()
         loss.backward()
         adam.step()
@@ -311,31 +449,28 @@ class CoachUpdater:
             self._loss_sums[name] = loss.clone()
             self._loss_counts[name] = 1
 
-    def _target(self, action: torch.Tensor, feedback: torch.Tensor) -> torch.Tensor:
-        loss = self.policy_loss
-        return corrective_target(
-            action, feedback, loss.error_magnitude, loss.action_low, loss.action_high
-        )
+    def _corrective_loss(self, entries: TensorDictBase) -> torch.Tensor:
+        """The policy's loss onto ``clip(a + e h)`` of ``entries`` (a batch)."""
+        if not self._fast_path.networks:
+            return self.policy_loss(entries)["loss_policy"]
+        obs, action, h = (entries.get(k) for k in self._entry_keys)
+        return corrective_policy_loss(self._policy_net(obs), action, h, *self._bounds)
 
     def _single_update(self, correction: TensorDictBase) -> None:
-        if self._fast:
-            # the entry as a batch of one, as the loss's tensordict path sees it
-            obs, action, h = (correction.get(k).unsqueeze(0) for k in CORRECTION_KEYS)
-            loss = half_mean_squared_error(self._policy_net(obs), self._target(action, h))
-        else:
-            loss = self.policy_loss(correction.unsqueeze(0))["loss_policy"]
-        self._optimize("loss_single_update", loss, self.policy_optimizer)
+        # the entry as a batch of one
+        loss = self._corrective_loss(correction.unsqueeze(0))
+        self._optimize("loss_single_update", loss, self._policy_step)
         self.counts["single"] += 1
 
     def _append(self, correction: TensorDictBase) -> None:
         # the buffer's own add until its storage exists (its first add makes it)
-        if self._plain_buffer and len(self.buffer):
+        if self._fast_path.buffer and len(self.buffer):
             self.buffer.writer.add(correction)
         else:
             self.buffer.add(correction)
 
     def _sample(self) -> TensorDictBase:
-        if not self._plain_buffer:
+        if not self._fast_path.buffer:
             return self.buffer.sample()
         # read at each call: the buffer makes its storage when first written to
         storage = self.buffer.storage
@@ -345,31 +480,26 @@ class CoachUpdater:
     def _batch_update(self) -> None:
         batch = self._sample()
         if self.human_model is None:  # D-COACH: regress onto the stored clip(a + e h)
-            if self._fast:
-                obs, action, h = (batch.get(k) for k in CORRECTION_KEYS)
-                loss = half_mean_squared_error(self._policy_net(obs), self._target(action, h))
-            else:
-                loss = self.policy_loss(batch)["loss_policy"]
-            self._optimize("loss_batch_update", loss, self.policy_optimizer)
+            self._optimize("loss_batch_update", self._corrective_loss(batch), self._policy_step)
             self.counts["policy_batch"] += 1
             return
-        if self._fast:
-            obs, action, h = (batch.get(k) for k in CORRECTION_KEYS)
-            loss = half_mean_squared_error(self._human_model_net(obs, action), h)
+        if self._fast_path.networks:
+            obs, action, h = (batch.get(k) for k in self._entry_keys)
+            loss = human_model_loss(self._human_model_net(obs, action), h)
         else:
             loss = self.human_model_loss(batch)["loss_human_model"]
-        self._optimize("loss_human_model", loss, self.human_model_optimizer)
+        self._optimize("loss_human_model", loss, self._human_model_step)
         self.counts["human_model"] += 1
         # The same replayed states, labelled by the freshly updated human model.
-        if self._fast:
-            predicted = self._policy_net(obs)
-            with torch.no_grad():  # the human model is only read here, never trained
-                action = predicted.detach()
-                target = self._target(action, self._human_model_net(obs, action))
-            loss = half_mean_squared_error(predicted, target)
-        else:
+        if self._fast_path.networks:
+            loss = policy_loss_from_human_model(
+                self._policy_net(obs),
+                lambda action: self._human_model_net(obs, action),
+                *self._bounds,
+            )
+        else:  # the states only: the stored a and h are not read
             loss = self.policy_batch_loss(batch.select(self.observation_key))["loss_policy"]
-        self._optimize("loss_batch_update", loss, self.policy_optimizer)
+        self._optimize("loss_batch_update", loss, self._policy_step)
         self.counts["policy_batch"] += 1
 
     # --- reporting and checkpoints -------------------------------------------------------
@@ -404,7 +534,8 @@ class CoachUpdater:
         if self.human_model is not None:
             self.human_model.load_state_dict(state["human_model"])
             self.human_model_optimizer.load_state_dict(state["human_model_optimizer"])
-        for adam in self._adam_steps.values():  # the optimizers' state tensors are new
-            adam.reset()
+        for adam in (self._policy_step, self._human_model_step):
+            if adam is not None:  # the optimizers' state tensors are new
+                adam.reset()
         self.t = int(state["t"])
         self.counts = dict(state["counts"])

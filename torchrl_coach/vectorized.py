@@ -18,9 +18,10 @@ the runs that make it:
   the single run's global RNG draws.
 * :class:`VectorizedCoachUpdater`: the schedule of
   :func:`~torchrl_coach.updater.plan_step` (elementwise over the runs) and the
-  loss functions of the single run (:func:`corrective_target`,
-  :func:`human_model_loss`), applied to the runs that update; the others are
-  left exactly as they are, optimizer state included.
+  loss functions the single run's losses call (:func:`corrective_policy_loss`,
+  :func:`policy_loss_from_human_model`, :func:`human_model_loss`, reduced per
+  run), applied to the runs that update; the others are left exactly as they
+  are, optimizer state included.
 
 :func:`build_vectorized_run` and :func:`train_vectorized` make and train such
 a stack from the training config (``python recipes/train.py num_seeds=16``).
@@ -32,7 +33,7 @@ import copy
 import csv
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -51,7 +52,11 @@ from tqdm import tqdm
 
 from torchrl_coach.buffer import CORRECTION_KEYS
 from torchrl_coach.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from torchrl_coach.corrective_loss import CorrectivePolicyLoss, corrective_target
+from torchrl_coach.corrective_loss import (
+    CorrectivePolicyLoss,
+    corrective_policy_loss,
+    policy_loss_from_human_model,
+)
 from torchrl_coach.envs import make_env
 from torchrl_coach.experiment import (
     EVAL_SEED_OFFSET,
@@ -63,11 +68,17 @@ from torchrl_coach.experiment import (
     run_meta,
     validate_config,
 )
+from torchrl_coach.human_model_loss import human_model_loss
 from torchrl_coach.masked_adam import MaskedAdam
 from torchrl_coach.models import make_human_model, make_policy
 from torchrl_coach.teacher_transform import TeacherTransform, has_feedback
 from torchrl_coach.tracking import finish, log_metrics, make_loggers
-from torchrl_coach.updater import check_method, check_update_settings, plan_step
+from torchrl_coach.updater import (
+    check_feedback_key,
+    check_method,
+    check_update_settings,
+    plan_step,
+)
 
 # Element-wise activations: applying them to a stacked tensor is applying them per run.
 _ELEMENTWISE = (
@@ -82,17 +93,6 @@ _ELEMENTWISE = (
     nn.Softplus,
     nn.Identity,
 )
-
-
-def per_run_loss(predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """The single run's loss, ``0.5 mean((predicted - target)^2)``, for each run: ``(R,)``.
-
-    Both losses of a run have this form (:func:`~torchrl_coach.human_model_loss.human_model_loss`,
-    and the corrective policy loss). Equal, bit for bit, to ``vmap(human_model_loss)``
-    (tested), without ``vmap``'s cost per call (a few hundred microseconds,
-    more than the reduction itself at these sizes).
-    """
-    return 0.5 * (predicted - target).pow(2).mean(dim=tuple(range(1, predicted.ndim)))
 
 
 class StackedMLP:
@@ -362,7 +362,7 @@ class VectorizedCoachUpdater:
         human_model_lr: float = 1e-3,
         observation_key: NestedKey = "observation",
         action_key: NestedKey = "action",
-        feedback_key: NestedKey = ("next", "feedback"),
+        feedback_key: NestedKey = "feedback",
     ) -> None:
         self.method = check_method(method)
         self.num_runs = len(policies)
@@ -377,18 +377,16 @@ class VectorizedCoachUpdater:
         bounds = CorrectivePolicyLoss(
             policies[0], error_magnitude=error_magnitude, action_spec=action_spec, functional=False
         )
-        self._e, self._low, self._high = (
-            bounds.error_magnitude,
-            bounds.action_low,
-            bounds.action_high,
-        )
+        self._bounds = {
+            "error_magnitude": bounds.error_magnitude,
+            "low": bounds.action_low,
+            "high": bounds.action_high,
+        }
         self.buffer = buffer
         self.b = buffer_sampling_rate
-        self.observation_key, self.action_key, self.feedback_key = (
-            observation_key,
-            action_key,
-            feedback_key,
-        )
+        self.observation_key, self.action_key = observation_key, action_key
+        self.feedback_key = check_feedback_key(feedback_key)
+        self._next_feedback_key = ("next", self.feedback_key)
         self.policy_net = StackedMLP(policies)
         self.policy = StackedPolicy(self.policy_net)
         self.policy_optimizer = MaskedAdam(self.policy_net.params, lr=policy_lr)
@@ -416,7 +414,7 @@ class VectorizedCoachUpdater:
                 f"runs, got batch size {tuple(transition.batch_size)}."
             )
         self.t += 1
-        feedback = transition.get(self.feedback_key)
+        feedback = transition.get(self._next_feedback_key)
         corrected = has_feedback(feedback)
         self.counts["corrections"] += corrected
         plan = plan_step(
@@ -465,48 +463,32 @@ class VectorizedCoachUpdater:
         net: StackedMLP,
         optimizer: MaskedAdam,
         inputs: Sequence[torch.Tensor],
-        target: torch.Tensor | None,
+        loss_of: Callable[[torch.Tensor], torch.Tensor],
     ) -> None:
-        """One Adam step of ``net`` for ``runs`` on ``0.5 mean((net(inputs) - target)^2)``.
-
-        ``target=None`` is BD-COACH's policy batch update: the target is the
-        human model's label of the policy's own (detached) actions.
-        """
+        """One Adam step of ``net`` for ``runs`` on ``loss_of(net(inputs))``, one loss per run."""
         leaves = net.leaves(runs)
-        predicted = net(leaves, *inputs)
-        if target is None:
-            target = self._human_label(runs, inputs[0], predicted.detach())
-        loss = per_run_loss(predicted, target)
+        loss = loss_of(net(leaves, *inputs))
         # Runs do not share parameters: the gradient of the sum is each run's own.
         grads = torch.autograd.grad(loss.sum(), leaves)
         optimizer.step(runs, grads)
         self._record(name, runs, loss)
 
-    @torch.no_grad()
-    def _human_label(
-        self, runs: torch.Tensor, observation: torch.Tensor, action: torch.Tensor
-    ) -> torch.Tensor:
-        """``clip(pi(s) + e H(s, pi(s)))`` with the (just updated) human models of ``runs``."""
-        net = self.human_model_net
-        params = (
-            net.params
-            if len(runs) == self.num_runs
-            else [p.index_select(0, runs) for p in net.params]
+    def _corrective_loss(self, action: torch.Tensor, feedback: torch.Tensor) -> Callable:
+        """The policy's loss onto ``clip(a + e h)``, per run."""
+        return partial(
+            corrective_policy_loss, action=action, feedback=feedback, **self._bounds, run_dims=1
         )
-        feedback = net(params, observation, action)
-        return corrective_target(action, feedback, self._e, self._low, self._high)
 
     def _single_update(self, runs: torch.Tensor, correction: Mapping[str, torch.Tensor]) -> None:
-        target = corrective_target(
-            correction["action"], correction["feedback"], self._e, self._low, self._high
-        )
         self._optimize(
             "loss_single_update",
             runs,
             self.policy_net,
             self.policy_optimizer,
             [correction["observation"].unsqueeze(-2)],
-            target.unsqueeze(-2),
+            self._corrective_loss(
+                correction["action"].unsqueeze(-2), correction["feedback"].unsqueeze(-2)
+            ),
         )
         self.counts["single"][runs] += 1
 
@@ -515,11 +497,13 @@ class VectorizedCoachUpdater:
             batch = self.buffer.sample(runs)
         obs = batch["observation"]
         if self.human_model_net is None:  # D-COACH: regress onto the stored clip(a + e h)
-            target = corrective_target(
-                batch["action"], batch["feedback"], self._e, self._low, self._high
-            )
             self._optimize(
-                "loss_batch_update", runs, self.policy_net, self.policy_optimizer, [obs], target
+                "loss_batch_update",
+                runs,
+                self.policy_net,
+                self.policy_optimizer,
+                [obs],
+                self._corrective_loss(batch["action"], batch["feedback"]),
             )
             self.counts["policy_batch"][runs] += 1
             return
@@ -530,13 +514,29 @@ class VectorizedCoachUpdater:
                 self.human_model_net,
                 self.human_model_optimizer,
                 [obs, batch["action"]],
-                batch["feedback"],
+                partial(human_model_loss, feedback=batch["feedback"], run_dims=1),
             )
         self.counts["human_model"][runs] += 1
         # The same replayed states, labelled by the freshly updated human models.
+        net = self.human_model_net
+        params = (
+            net.params
+            if len(runs) == self.num_runs
+            else [p.index_select(0, runs) for p in net.params]
+        )
         with timeit("vec/policy_batch_update"):
             self._optimize(
-                "loss_batch_update", runs, self.policy_net, self.policy_optimizer, [obs], None
+                "loss_batch_update",
+                runs,
+                self.policy_net,
+                self.policy_optimizer,
+                [obs],
+                partial(
+                    policy_loss_from_human_model,
+                    human_model=lambda action: net(params, obs, action),
+                    **self._bounds,
+                    run_dims=1,
+                ),
             )
         self.counts["policy_batch"][runs] += 1
 
