@@ -5,6 +5,7 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 
 from torchrl_coach import CorrectivePolicyLoss, HumanModelLoss, corrective_target
+from torchrl_coach.corrective_loss import corrective_policy_loss
 
 
 class Constant(nn.Module):
@@ -122,3 +123,57 @@ def test_set_keys():
 def test_error_magnitude_must_be_positive(e):
     with pytest.raises(ValueError, match="error_magnitude"):
         CorrectivePolicyLoss(policy_of([0.0, 0.0]), error_magnitude=e)
+
+
+@pytest.mark.parametrize("functional", [True, False])
+def test_reduction_sum_and_none_by_hand(functional):
+    # squared errors as in test_policy_loss_from_data_by_hand: 0.01 and 0.36
+    data = TensorDict(
+        observation=torch.zeros(1, 3),
+        action=torch.tensor([[0.0, 0.5]]),
+        feedback=torch.tensor([[1.0, -1.0]]),
+        batch_size=[1],
+    )
+    for reduction, want in [
+        ("none", torch.tensor([[0.005, 0.18]])),
+        ("sum", torch.tensor(0.185)),
+        ("mean", torch.tensor(0.0925)),
+    ]:
+        loss = CorrectivePolicyLoss(
+            policy_of([0.2, -0.4]), error_magnitude=0.3, functional=functional, reduction=reduction
+        )
+        torch.testing.assert_close(loss(data)["loss_policy"], want)
+    human_model = TensorDictModule(
+        Constant([0.5, -0.5, 0.0]), ["observation", "action"], ["predicted_feedback"]
+    )
+    batch = TensorDict(
+        observation=torch.zeros(2, 3),
+        action=torch.zeros(2, 3),
+        feedback=torch.tensor([[1.0, -1.0, 0.0], [-1.0, 0.0, 1.0]]),
+        batch_size=[2],
+    )
+    # squared errors 0.25, 0.25, 0 ; 2.25, 0.25, 1 (see test_human_model_loss_by_hand)
+    per_element = HumanModelLoss(human_model, functional=functional, reduction="none")
+    want = 0.5 * torch.tensor([[0.25, 0.25, 0.0], [2.25, 0.25, 1.0]])
+    torch.testing.assert_close(per_element(batch)["loss_human_model"], want)
+    total = HumanModelLoss(human_model, functional=functional, reduction="sum")
+    assert total(batch)["loss_human_model"].item() == pytest.approx(2.0, rel=1e-6)
+
+
+def test_mean_reduction_is_the_mean_of_none():
+    torch.manual_seed(0)
+    predicted, action = torch.randn(20, 4), torch.rand(20, 4) * 2 - 1
+    feedback = torch.randint(-1, 2, (20, 4)).float()
+    args = (predicted, action, feedback, 0.1, -1.0, 1.0)
+    none = corrective_policy_loss(*args, reduction="none")
+    assert none.shape == (20, 4)
+    torch.testing.assert_close(corrective_policy_loss(*args), none.mean())
+    torch.testing.assert_close(corrective_policy_loss(*args, reduction="sum"), none.sum())
+
+
+def test_unknown_reduction_is_refused():
+    with pytest.raises(ValueError, match="reduction='max'"):
+        HumanModelLoss(
+            TensorDictModule(Constant([0.0]), ["observation", "action"], ["predicted_feedback"]),
+            reduction="max",
+        )

@@ -13,7 +13,7 @@ from torchrl.data import (
     TensorDictReplayBuffer,
 )
 
-#: What a corrections buffer stores per entry.
+#: What a corrections buffer stores per entry, with CoachUpdater's default keys.
 CORRECTION_KEYS = ("observation", "action", "feedback")
 
 
@@ -27,7 +27,8 @@ def make_correction_buffer(
     """A TorchRL replay buffer of corrections ``(s, a, h)``.
 
     Each entry holds ``"observation"`` (``s_t``), ``"action"`` (the executed
-    ``a_t``) and ``"feedback"`` (``h_t``). D-COACH and BD-COACH share it:
+    ``a_t``) and ``"feedback"`` (``h_t``), or the keys a
+    :class:`~torchrl_coach.CoachUpdater` was given. D-COACH and BD-COACH share it:
     D-COACH's stored target is derived as ``clip(a + e * h)`` when sampled
     (see :func:`~torchrl_coach.corrective_loss.corrective_target`).
 

@@ -112,20 +112,24 @@ def check_feedback_key(feedback_key: NestedKey) -> NestedKey:
     return key
 
 
-def check_module_keys(
+def check_keys(
     policy: TensorDictModule,
     human_model: TensorDictModule | None,
     *,
     observation_key: NestedKey,
     action_key: NestedKey,
-    predicted_feedback_key: NestedKey,
-) -> None:
-    """Raises ``ValueError`` where the networks do not read and write the updater's keys.
+    feedback_key: NestedKey,
+    predicted_feedback_key: NestedKey | None = None,
+) -> tuple[NestedKey, NestedKey, NestedKey]:
+    """``(observation_key, action_key, feedback_key)``, unravelled, once checked.
 
+    Raises ``ValueError`` where the networks do not read and write these keys.
     A buffer entry holds ``s`` at ``observation_key`` and ``a`` at ``action_key``
     only, so the policy must read ``observation_key`` alone and the human model
-    nothing else than those two.
+    nothing else than those two. ``predicted_feedback_key=None``: not checked.
     """
+    observation_key, action_key = unravel_key(observation_key), unravel_key(action_key)
+    feedback_key = check_feedback_key(feedback_key)
     policy_in = [unravel_key(k) for k in policy.in_keys]
     if policy_in != [observation_key]:
         fix = (
@@ -142,19 +146,19 @@ def check_module_keys(
         raise ValueError(
             f"the policy writes {list(policy.out_keys)}, not action_key={action_key!r}."
         )
-    if human_model is None:
-        return
-    allowed = {observation_key, action_key}
-    if not set(unravel_key(k) for k in human_model.in_keys) <= allowed:
-        raise ValueError(
-            f"the human model reads {list(human_model.in_keys)}; the corrections hold "
-            f"{observation_key!r} (observation_key) and {action_key!r} (action_key) only."
-        )
-    if predicted_feedback_key not in [unravel_key(k) for k in human_model.out_keys]:
-        raise ValueError(
-            f"the human model writes {list(human_model.out_keys)}, not "
-            f"predicted_feedback_key={predicted_feedback_key!r}."
-        )
+    if human_model is not None:
+        if not {unravel_key(k) for k in human_model.in_keys} <= {observation_key, action_key}:
+            raise ValueError(
+                f"the human model reads {list(human_model.in_keys)}; the corrections hold "
+                f"{observation_key!r} (observation_key) and {action_key!r} (action_key) only."
+            )
+        out_keys = [unravel_key(k) for k in human_model.out_keys]
+        if predicted_feedback_key is not None and predicted_feedback_key not in out_keys:
+            raise ValueError(
+                f"the human model writes {list(human_model.out_keys)}, not "
+                f"predicted_feedback_key={predicted_feedback_key!r}."
+            )
+    return observation_key, action_key, feedback_key
 
 
 def _adam(params, lr: float) -> torch.optim.Adam:
@@ -296,20 +300,18 @@ class CoachUpdater:
         self.buffer = buffer
         self._buffer_device = getattr(buffer.storage, "device", None)
         self.b = buffer_sampling_rate
-        self.observation_key = unravel_key(observation_key)
-        self.action_key = unravel_key(action_key)
-        self.feedback_key = check_feedback_key(feedback_key)
-        self._next_feedback_key = unravel_key(("next", self.feedback_key))
         self.predicted_feedback_key = unravel_key(predicted_feedback_key)
-        check_module_keys(
+        # What a buffer entry holds, in this order: (s, a, h).
+        self._entry_keys = check_keys(
             policy,
             self.human_model,
-            observation_key=self.observation_key,
-            action_key=self.action_key,
+            observation_key=observation_key,
+            action_key=action_key,
+            feedback_key=feedback_key,
             predicted_feedback_key=self.predicted_feedback_key,
         )
-        # What a buffer entry holds, in this order: (s, a, h).
-        self._entry_keys = (self.observation_key, self.action_key, self.feedback_key)
+        self.observation_key, self.action_key, self.feedback_key = self._entry_keys
+        self._next_feedback_key = unravel_key(("next", self.feedback_key))
 
         # functional=False: the losses call the very modules that act in the
         # environment, with no parameter swap on every update.

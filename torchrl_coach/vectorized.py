@@ -73,12 +73,7 @@ from torchrl_coach.masked_adam import MaskedAdam
 from torchrl_coach.models import make_human_model, make_policy
 from torchrl_coach.teacher_transform import TeacherTransform, has_feedback
 from torchrl_coach.tracking import finish, log_metrics, make_loggers
-from torchrl_coach.updater import (
-    check_feedback_key,
-    check_method,
-    check_update_settings,
-    plan_step,
-)
+from torchrl_coach.updater import check_keys, check_method, check_update_settings, plan_step
 
 # Element-wise activations: applying them to a stacked tensor is applying them per run.
 _ELEMENTWISE = (
@@ -377,15 +372,21 @@ class VectorizedCoachUpdater:
         bounds = CorrectivePolicyLoss(
             policies[0], error_magnitude=error_magnitude, action_spec=action_spec, functional=False
         )
-        self._bounds = {
+        self._bounds = {  # the keywords of the losses' functions, reduced per run
             "error_magnitude": bounds.error_magnitude,
             "low": bounds.action_low,
             "high": bounds.action_high,
+            "run_dims": 1,
         }
         self.buffer = buffer
         self.b = buffer_sampling_rate
-        self.observation_key, self.action_key = observation_key, action_key
-        self.feedback_key = check_feedback_key(feedback_key)
+        self.observation_key, self.action_key, self.feedback_key = check_keys(
+            policies[0],
+            human_models[0] if self.method == "bd_coach" else None,
+            observation_key=observation_key,
+            action_key=action_key,
+            feedback_key=feedback_key,
+        )
         self._next_feedback_key = ("next", self.feedback_key)
         self.policy_net = StackedMLP(policies)
         self.policy = StackedPolicy(self.policy_net)
@@ -457,15 +458,15 @@ class VectorizedCoachUpdater:
         self._loss_counts[name].index_add_(0, runs, torch.ones_like(runs))
 
     def _optimize(
-        self,
-        name: str,
-        runs: torch.Tensor,
-        net: StackedMLP,
-        optimizer: MaskedAdam,
-        inputs: Sequence[torch.Tensor],
-        loss_of: Callable[[torch.Tensor], torch.Tensor],
+        self, name: str, runs: torch.Tensor, inputs: Sequence[torch.Tensor], loss_of: Callable
     ) -> None:
-        """One Adam step of ``net`` for ``runs`` on ``loss_of(net(inputs))``, one loss per run."""
+        """One Adam step for ``runs`` on ``loss_of(net(inputs))`` (one loss per run), of the
+        human models for ``"loss_human_model"``, else of the policies."""
+        net, optimizer = (
+            (self.human_model_net, self.human_model_optimizer)
+            if name == "loss_human_model"
+            else (self.policy_net, self.policy_optimizer)
+        )
         leaves = net.leaves(runs)
         loss = loss_of(net(leaves, *inputs))
         # Runs do not share parameters: the gradient of the sum is each run's own.
@@ -475,69 +476,34 @@ class VectorizedCoachUpdater:
 
     def _corrective_loss(self, action: torch.Tensor, feedback: torch.Tensor) -> Callable:
         """The policy's loss onto ``clip(a + e h)``, per run."""
-        return partial(
-            corrective_policy_loss, action=action, feedback=feedback, **self._bounds, run_dims=1
-        )
+        return partial(corrective_policy_loss, action=action, feedback=feedback, **self._bounds)
 
     def _single_update(self, runs: torch.Tensor, correction: Mapping[str, torch.Tensor]) -> None:
-        self._optimize(
-            "loss_single_update",
-            runs,
-            self.policy_net,
-            self.policy_optimizer,
-            [correction["observation"].unsqueeze(-2)],
-            self._corrective_loss(
-                correction["action"].unsqueeze(-2), correction["feedback"].unsqueeze(-2)
-            ),
-        )
+        action, feedback = (correction[k].unsqueeze(-2) for k in ("action", "feedback"))
+        obs = correction["observation"].unsqueeze(-2)
+        self._optimize("loss_single_update", runs, [obs], self._corrective_loss(action, feedback))
         self.counts["single"][runs] += 1
 
     def _batch_update(self, runs: torch.Tensor) -> None:
         with timeit("vec/sample"):
             batch = self.buffer.sample(runs)
-        obs = batch["observation"]
+        obs, action, feedback = (batch[k] for k in CORRECTION_KEYS)
         if self.human_model_net is None:  # D-COACH: regress onto the stored clip(a + e h)
-            self._optimize(
-                "loss_batch_update",
-                runs,
-                self.policy_net,
-                self.policy_optimizer,
-                [obs],
-                self._corrective_loss(batch["action"], batch["feedback"]),
-            )
+            loss_of = self._corrective_loss(action, feedback)
+            self._optimize("loss_batch_update", runs, [obs], loss_of)
             self.counts["policy_batch"][runs] += 1
             return
         with timeit("vec/human_model_update"):
-            self._optimize(
-                "loss_human_model",
-                runs,
-                self.human_model_net,
-                self.human_model_optimizer,
-                [obs, batch["action"]],
-                partial(human_model_loss, feedback=batch["feedback"], run_dims=1),
-            )
+            loss_of = partial(human_model_loss, feedback=feedback, run_dims=1)
+            self._optimize("loss_human_model", runs, [obs, action], loss_of)
         self.counts["human_model"][runs] += 1
         # The same replayed states, labelled by the freshly updated human models.
         net = self.human_model_net
-        params = (
-            net.params
-            if len(runs) == self.num_runs
-            else [p.index_select(0, runs) for p in net.params]
-        )
+        params = [p if len(runs) == self.num_runs else p.index_select(0, runs) for p in net.params]
+        human_model = partial(net, params, obs)
         with timeit("vec/policy_batch_update"):
-            self._optimize(
-                "loss_batch_update",
-                runs,
-                self.policy_net,
-                self.policy_optimizer,
-                [obs],
-                partial(
-                    policy_loss_from_human_model,
-                    human_model=lambda action: net(params, obs, action),
-                    **self._bounds,
-                    run_dims=1,
-                ),
-            )
+            loss_of = partial(policy_loss_from_human_model, human_model=human_model, **self._bounds)
+            self._optimize("loss_batch_update", runs, [obs], loss_of)
         self.counts["policy_batch"][runs] += 1
 
     # --- reporting and checkpoints -------------------------------------------------------
