@@ -220,7 +220,9 @@ class CorrectivePolicyLoss(CoachLossBase):
     def _human_model_state_keys(self) -> list[NestedKey]:
         return [k for k in self.human_model.in_keys if k != self.tensor_keys.action]
 
-    def _human_model_feedback(self, tensordict: TensorDictBase, action: torch.Tensor):
+    def _human_model_feedback(
+        self, tensordict: TensorDictBase, action: torch.Tensor
+    ) -> torch.Tensor:
         """``H(s, a)`` for the states in ``tensordict`` at the actions ``action``."""
         inputs = tensordict.select(*self._human_model_state_keys())
         inputs.set(self.tensor_keys.action, action)

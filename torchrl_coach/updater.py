@@ -439,7 +439,9 @@ class CoachUpdater:
             device=self._buffer_device,
         )
 
-    def _optimize(self, name: str, loss: torch.Tensor, adam: FusedAdamStep | _OptimizerStep):
+    def _optimize(
+        self, name: str, loss: torch.Tensor, adam: FusedAdamStep | _OptimizerStep
+    ) -> None:
         adam.zero_grad()
         loss.backward()
         adam.step()
@@ -451,16 +453,17 @@ class CoachUpdater:
             self._loss_sums[name] = loss.clone()
             self._loss_counts[name] = 1
 
-    def _corrective_loss(self, entries: TensorDictBase) -> torch.Tensor:
-        """The policy's loss onto ``clip(a + e h)`` of ``entries`` (a batch)."""
+    def _corrective_loss(self, entries: TensorDictBase, one: bool = False) -> torch.Tensor:
+        """The policy's loss onto ``clip(a + e h)`` of a batch of ``entries``, or of one
+        entry taken as a batch of one (``one=True``)."""
         if not self._fast_path.networks:
-            return self.policy_loss(entries)["loss_policy"]
-        obs, action, h = (entries.get(k) for k in self._entry_keys)
+            return self.policy_loss(entries.unsqueeze(0) if one else entries)["loss_policy"]
+        tensors = (entries.get(k) for k in self._entry_keys)
+        obs, action, h = (t.unsqueeze(0) for t in tensors) if one else tensors
         return corrective_policy_loss(self._policy_net(obs), action, h, *self._bounds)
 
     def _single_update(self, correction: TensorDictBase) -> None:
-        # the entry as a batch of one
-        loss = self._corrective_loss(correction.unsqueeze(0))
+        loss = self._corrective_loss(correction, one=True)
         self._optimize("loss_single_update", loss, self._policy_step)
         self.counts["single"] += 1
 
