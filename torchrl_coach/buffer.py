@@ -15,7 +15,7 @@ from torchrl.data import (
 
 from torchrl_coach import settings
 
-#: What a corrections buffer stores per entry.
+#: What a corrections buffer stores per entry, with CoachUpdater's default keys.
 CORRECTION_KEYS = ("observation", "action", "feedback")
 
 
@@ -29,7 +29,8 @@ def make_correction_buffer(
     """A TorchRL replay buffer of corrections ``(s, a, h)``.
 
     Each entry holds ``"observation"`` (``s_t``), ``"action"`` (the executed
-    ``a_t``) and ``"feedback"`` (``h_t``). D-COACH and BD-COACH share it:
+    ``a_t``) and ``"feedback"`` (``h_t``), or the keys a
+    :class:`~torchrl_coach.CoachUpdater` was given. D-COACH and BD-COACH share it:
     D-COACH's stored target is derived as ``clip(a + e * h)`` when sampled
     (see :func:`~torchrl_coach.corrective_loss.corrective_target`).
 
