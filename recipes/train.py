@@ -64,6 +64,10 @@ def main(cfg: DictConfig) -> dict:
         from torchrl_coach.vectorized import train_vectorized
 
         return train_vectorized(cfg, run_dir)
+    if cfg.method.name == "dagger":  # Algorithm 1: its own loop (an expert, no teacher)
+        from torchrl_coach.dagger_training import train_dagger
+
+        return train_dagger(cfg, run_dir)
     run = build_run(cfg)
     counters = {"step": 0, "episode": 0}
     if cfg.resume:  # the networks, optimizers, buffer, teacher and counters of the last eval
@@ -118,7 +122,7 @@ def main(cfg: DictConfig) -> dict:
                     "eval/episode_length": last_eval["episode_length"],
                     "eval/feedback_rate": 100.0 * interval_corrections / interval_steps,
                     "eval/cumulative_corrections": run.updater.counts["corrections"],
-                    "eval/buffer_size": len(run.buffer),
+                    "eval/buffer_size": len(run.buffer) if run.buffer is not None else 0,
                     "eval/wall_time": time.perf_counter() - start,
                     **{f"eval/{k}": v for k, v in run.updater.pop_losses().items()},
                 }
@@ -136,7 +140,7 @@ def main(cfg: DictConfig) -> dict:
                 pbar.set_postfix(
                     success="-" if success != success else f"{success:.0%}",  # nan: no eval yet
                     feedback=f"{run.teacher.feedback_rate:.0%}",
-                    buffer=f"{len(run.buffer)}/{cfg.buffer_size}",
+                    buffer=f"{len(run.buffer) if run.buffer is not None else 0}/{cfg.buffer_size}",
                     refresh=False,
                 )
     finally:

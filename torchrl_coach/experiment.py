@@ -26,6 +26,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_coach.buffer import make_correction_buffer
 from torchrl_coach.checkpoint import load_checkpoint, save_checkpoint
+from torchrl_coach.dagger import dagger_problems
 from torchrl_coach.envs import TASKS, make_env, make_oracle, task_family
 from torchrl_coach.envs.metaworld import OBSERVATIONS
 from torchrl_coach.models import make_human_model, make_policy
@@ -36,6 +37,16 @@ from torchrl_coach.updater import METHODS, CoachUpdater, check_method
 
 EVAL_SEED_OFFSET = 1_000_003
 LOGGERS = ("csv", "wandb")
+#: The recipe's methods: the CoachUpdater's, and DAgger (Algorithm 1, its own loop).
+RECIPE_METHODS = (*METHODS, "dagger")
+
+
+def check_recipe_method(method: str) -> str:
+    """``"D-COACH"`` -> ``"d_coach"``, ``"dagger"``; raises on anything else."""
+    name = method.lower().replace("-", "_")
+    if name not in RECIPE_METHODS:
+        raise ValueError(f"unknown method {method!r}; choose one of {list(RECIPE_METHODS)}.")
+    return name
 
 
 def _error_magnitude(value: Any) -> float | list[float]:
@@ -52,9 +63,17 @@ def validate_config(cfg: DictConfig) -> None:
     except ValueError as err:
         problems.append(str(err))
     try:
-        check_method(cfg.method.name)
+        method = check_recipe_method(cfg.method.name)
     except ValueError as err:
         problems.append(str(err))
+        method = None
+    if method == "dagger":
+        problems += dagger_problems(cfg)
+    if method in ("coach", "dagger") and cfg.teacher.kind != "simulated":
+        problems.append(
+            f"method={method} runs with the simulated teacher (recipes/train.py), "
+            f"not teacher={cfg.teacher.kind!r}."
+        )
     if cfg.observation not in OBSERVATIONS:
         problems.append(f"observation={cfg.observation!r}: choose one of {list(OBSERVATIONS)}.")
     e = _error_magnitude(cfg.error_magnitude)
@@ -102,7 +121,7 @@ def validate_config(cfg: DictConfig) -> None:
         raise ValueError(
             "invalid configuration:\n  - "
             + "\n  - ".join(problems)
-            + f"\n(tasks: {list(TASKS)}; methods: {list(METHODS)})"
+            + f"\n(tasks: {list(TASKS)}; methods: {list(RECIPE_METHODS)})"
         )
 
 
@@ -144,7 +163,7 @@ class Run:
     teacher: Teacher
     policy: TensorDictModule
     human_model: TensorDictModule | None
-    buffer: TensorDictReplayBuffer
+    buffer: TensorDictReplayBuffer | None  # None for COACH (Algorithm 2 keeps no buffer)
     updater: CoachUpdater
     meta: dict[str, Any]
     #: makes another copy of ``env``'s base env (same task, seed, options); picklable
@@ -155,7 +174,7 @@ def run_meta(cfg: DictConfig, observation_dim: int, action_dim: int) -> dict[str
     """What a checkpoint must match to be loaded into this run."""
     return {
         "task": cfg.env.name.replace("_", "-"),
-        "method": check_method(cfg.method.name),
+        "method": check_recipe_method(cfg.method.name),
         "observation": cfg.observation if task_family(cfg.env.name) == "metaworld" else "kuka",
         "observation_dim": observation_dim,
         "action_dim": action_dim,
@@ -183,9 +202,11 @@ def build_run(
     human_model = None
     if method == "bd_coach":
         human_model = make_human_model(observation_dim, action_dim, num_cells=cfg.human_model_cells)
-    buffer = make_correction_buffer(
-        int(cfg.buffer_size), batch_size=int(cfg.batch_size), scratch_dir=scratch_dir
-    )
+    buffer = None
+    if method != "coach":
+        buffer = make_correction_buffer(
+            int(cfg.buffer_size), batch_size=int(cfg.batch_size), scratch_dir=scratch_dir
+        )
     updater = CoachUpdater(
         method,
         policy=policy,
@@ -300,7 +321,7 @@ def save_run_state(run: Run, run_dir: str | Path, counters: dict[str, Any]) -> P
     payload = {
         "updater": run.updater.state_dict(),
         "teacher": run.teacher.state_dict(),
-        "buffer": run.buffer.state_dict(),
+        "buffer": run.buffer.state_dict() if run.buffer is not None else None,
         "counters": dict(counters),
     }
     return save_checkpoint(Path(run_dir) / CHECKPOINT_NAME, payload, run.meta)
@@ -315,7 +336,8 @@ def restore_run_state(run: Run, run_dir: str | Path) -> dict[str, Any]:
     payload, _ = load_checkpoint(Path(run_dir) / CHECKPOINT_NAME, expected_meta=run.meta)
     run.updater.load_state_dict(payload["updater"])
     run.teacher.load_state_dict(payload["teacher"])
-    run.buffer.load_state_dict(payload["buffer"])
+    if run.buffer is not None:
+        run.buffer.load_state_dict(payload["buffer"])
     return dict(payload["counters"])
 
 

@@ -1,7 +1,7 @@
-"""The D-COACH / BD-COACH update schedule, one time step at a time.
+"""The COACH / D-COACH / BD-COACH update schedule, one time step at a time.
 
-:class:`CoachUpdater` applies Algorithm 3 (D-COACH) or Algorithm 4
-(BD-COACH) of the thesis exactly as written. Feed it every time step, in
+:class:`CoachUpdater` applies Algorithm 2 (basic COACH), Algorithm 3
+(D-COACH) or Algorithm 4 (BD-COACH) of the thesis exactly as written. Feed it every time step, in
 order, after the step was taken and judged by the teacher; the policy that
 acts at step ``t`` has then absorbed every update of the steps before ``t``.
 """
@@ -25,8 +25,8 @@ from torchrl_coach.corrective_loss import CorrectivePolicyLoss, corrective_targe
 from torchrl_coach.human_model_loss import HumanModelLoss
 from torchrl_coach.models import plain_network
 
-METHODS = ("d_coach", "bd_coach")
-Method = Literal["d_coach", "bd_coach"]
+METHODS = ("d_coach", "bd_coach", "coach")
+Method = Literal["d_coach", "bd_coach", "coach"]
 
 
 def check_method(method: str) -> str:
@@ -54,7 +54,7 @@ class StepPlan:
 def plan_step(
     method: str, t: int, corrected: Any, buffer_len: Any, batch_size: int, b: int
 ) -> StepPlan:
-    """Which updates Algorithm 3 (D-COACH) or 4 (BD-COACH) makes at step ``t``.
+    """Which updates Algorithm 2 (COACH), 3 (D-COACH) or 4 (BD-COACH) makes at step ``t``.
 
     ``corrected`` says whether ``h_t != 0`` and ``buffer_len`` is the buffer's
     size before step ``t``; both may be tensors (one entry per run), and the
@@ -63,6 +63,14 @@ def plan_step(
     """
     scheduled = t % b == 0
     ready_after_append = (buffer_len + corrected) >= batch_size
+    if method == "coach":
+        # Algorithm 2: lines 7-11, the single update only; nothing is stored or replayed.
+        return StepPlan(
+            single_update=corrected,
+            batch_before_append=corrected & False,
+            append=corrected & False,
+            batch_update=corrected & False,
+        )
     if method == "bd_coach":
         # Algorithm 4: lines 7-12, then lines 13-18 on a correction or every b steps.
         return StepPlan(
@@ -101,10 +109,12 @@ def _adam(params, lr: float) -> torch.optim.Adam:
 
 
 class CoachUpdater:
-    """Algorithm 3 (D-COACH) or Algorithm 4 (BD-COACH) for one time step at a time.
+    """Algorithm 2 (COACH), 3 (D-COACH) or 4 (BD-COACH) for one time step at a time.
 
     At every step ``t = 1, 2, ...``, with ``h_t`` the teacher's feedback:
 
+    * COACH: if ``h_t != 0``, the single update of the policy with
+      ``(s_t, clip(a_t + e h_t))``, and nothing else (no buffer: ``buffer=None``).
     * D-COACH: if ``h_t != 0``, a single update of the policy with
       ``(s_t, clip(a_t + e h_t))``, a batch update from the buffer, then
       ``(s_t, a_t, h_t)`` is appended; if ``t mod b == 0``, a batch update.
@@ -119,9 +129,10 @@ class CoachUpdater:
     one optimizer (Adam) step.
 
     Args:
-        method: ``"d_coach"`` or ``"bd_coach"``.
+        method: ``"coach"``, ``"d_coach"`` or ``"bd_coach"``.
         policy: the policy module (also the one acting in the environment).
-        buffer: the corrections buffer (see :func:`~torchrl_coach.make_correction_buffer`).
+        buffer: the corrections buffer (see :func:`~torchrl_coach.make_correction_buffer`);
+            ``None`` for COACH, which keeps none.
         error_magnitude: ``e``, scalar or one value per action dimension.
         action_spec: bounds that clip the corrected actions.
         human_model: ``H(s, a)``, required for BD-COACH.
@@ -153,7 +164,7 @@ class CoachUpdater:
         method: Method | str,
         *,
         policy: TensorDictModule,
-        buffer: TensorDictReplayBuffer,
+        buffer: TensorDictReplayBuffer | None,
         error_magnitude: float | torch.Tensor | list[float],
         action_spec: TensorSpec | None = None,
         human_model: TensorDictModule | None = None,
@@ -167,11 +178,20 @@ class CoachUpdater:
         self.method = check_method(method)
         if self.method == "bd_coach" and human_model is None:
             raise ValueError("method='bd_coach' needs a human_model (H(s, a)).")
+        if (buffer is None) != (self.method == "coach"):
+            raise ValueError(
+                f"method={self.method!r} "
+                + (
+                    "keeps no corrections buffer: pass buffer=None."
+                    if buffer is not None
+                    else "needs a corrections buffer."
+                )
+            )
         check_update_settings(buffer_sampling_rate, policy_lr, human_model_lr)
         self.policy = policy
         self.human_model = human_model if self.method == "bd_coach" else None
         self.buffer = buffer
-        self._buffer_device = getattr(buffer.storage, "device", None)
+        self._buffer_device = getattr(getattr(buffer, "storage", None), "device", None)
         self.b = buffer_sampling_rate
         self.observation_key = observation_key
         self.action_key = action_key
@@ -221,8 +241,10 @@ class CoachUpdater:
         # (benchmarks/bench_updater.py). Only for a buffer like
         # make_correction_buffer's: uniform sampler, no transforms.
         transform = getattr(buffer, "_transform", None)
-        self._plain_buffer = type(buffer.sampler) is RandomSampler and not (
-            transform is not None and len(transform)
+        self._plain_buffer = (
+            buffer is not None
+            and type(buffer.sampler) is RandomSampler
+            and not (transform is not None and len(transform))
         )
 
         # The optimizers' steps without torch.optim's per-call bookkeeping (same kernel).
@@ -240,7 +262,7 @@ class CoachUpdater:
     # --- the schedule ------------------------------------------------------------------
     @property
     def batch_size(self) -> int:
-        return self.buffer.batch_size
+        return self.buffer.batch_size if self.buffer is not None else 0
 
     def step(self, transition: TensorDictBase) -> dict[str, Any]:
         """Applies the algorithm to one time step ``t`` (``transition`` has one element)."""
@@ -252,9 +274,8 @@ class CoachUpdater:
         self.t += 1
         correction = self._correction(transition)
         corrected = correction is not None
-        plan = plan_step(
-            self.method, self.t, corrected, len(self.buffer), self.buffer.batch_size, self.b
-        )
+        buffer_len = len(self.buffer) if self.buffer is not None else 0
+        plan = plan_step(self.method, self.t, corrected, buffer_len, self.batch_size, self.b)
         # Order valid for both algorithms: BD-COACH's single update reads no
         # buffer, so appending before or after it is the same.
         if plan.single_update:
