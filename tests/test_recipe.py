@@ -88,7 +88,7 @@ def test_wandb_offline_run(tmp_path):
     "override, message",
     [
         ("env=plate_slide env.name=plate-slide-side", "unknown task"),
-        ("method.name=coach", "unknown method"),
+        ("method.name=tamer", "unknown method"),
         ("error_magnitude=0", "e must be > 0"),
         ("error_magnitude=-0.1", "e must be > 0"),
         ("buffer_size=10", "buffer_size=10"),

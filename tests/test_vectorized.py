@@ -130,7 +130,9 @@ def updaters(method, b=3, batch_size=5):
                 method,
                 policy=policy,
                 human_model=human_model,
-                buffer=make_correction_buffer(50, batch_size=batch_size),
+                buffer=None
+                if method == "coach"
+                else make_correction_buffer(50, batch_size=batch_size),
                 error_magnitude=0.1,
                 buffer_sampling_rate=b,
             )
@@ -179,7 +181,7 @@ def snapshot(vec):
     ]
 
 
-@pytest.mark.parametrize("method", ["bd_coach", "d_coach"])
+@pytest.mark.parametrize("method", ["bd_coach", "d_coach", "coach"])
 def test_each_run_is_the_single_run(method):
     plain, vec, rng = updaters(method)
     untouched_checks = 0
@@ -247,7 +249,8 @@ def vectorized_trace(cfg, steps):
 
 
 @pytest.mark.parametrize(
-    "num_seeds, method, steps", [(1, "bd_coach", 200), (4, "bd_coach", 300), (4, "d_coach", 300)]
+    "num_seeds, method, steps",
+    [(1, "bd_coach", 200), (4, "bd_coach", 300), (4, "d_coach", 300), (4, "coach", 300)],
 )
 def test_seeds_match_their_plain_runs(num_seeds, method, steps):
     # max_episode_steps=100: several episodes, ending at different steps in different seeds
