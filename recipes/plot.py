@@ -44,8 +44,8 @@ from torchrl_coach.tracking import LOG_SUBDIR, read_scalars  # noqa: E402
 # table all read a run's "eval/" scalars (the returned tables are only read, never changed).
 scalars = functools.cache(read_scalars)
 
-STYLE = {"bd_coach": "-", "d_coach": ":"}
-LABEL = {"bd_coach": "BD-COACH", "d_coach": "D-COACH"}
+STYLE = {"bd_coach": "-", "d_coach": ":", "coach": "-.", "dagger": "--"}
+LABEL = {"bd_coach": "BD-COACH", "d_coach": "D-COACH", "coach": "COACH", "dagger": "DAgger"}
 
 
 @dataclass(frozen=True, order=True)
@@ -271,6 +271,23 @@ def markdown_table(rows: list[dict[str, str]]) -> str:
     return "\n".join(lines)
 
 
+def selected_runs(
+    parser: argparse.ArgumentParser, roots: list[Path], select: list[str]
+) -> list[Path]:
+    """The runs under ``roots`` matching any ``--select``; a usage error if there are none."""
+    try:
+        selects = [parse_select(text) for text in select]
+    except ValueError as err:
+        parser.error(str(err))
+    runs = [run for run in find_runs(roots) if matches(run, selects)]
+    if not runs:
+        parser.error(
+            f"no run folders (with {LOG_SUBDIR}/scalars) under {roots}"
+            + (f" matching --select {select}" if selects else "")
+        )
+    return runs
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("roots", nargs="+", type=Path, help="folders holding run folders")
@@ -292,16 +309,7 @@ def main() -> None:
     args = parser.parse_args()
     if args.smooth < 1:
         parser.error(f"--smooth must be >= 1 episode, got {args.smooth}.")
-    try:
-        selects = [parse_select(text) for text in args.select]
-    except ValueError as err:
-        parser.error(str(err))
-    runs = [run for run in find_runs(args.roots) if matches(run, selects)]
-    if not runs:
-        parser.error(
-            f"no run folders (with {LOG_SUBDIR}/scalars) under {args.roots}"
-            + (f" matching --select {args.select}" if selects else "")
-        )
+    runs = selected_runs(parser, args.roots, args.select)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     success = aggregate(runs, "eval/", "success_rate")
     draw(

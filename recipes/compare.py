@@ -1,0 +1,203 @@
+"""Success against time steps and against the teacher's effort, with 95 % bootstrap intervals.
+
+    python recipes/compare.py runs20/ --out results/baselines_plate_slide
+
+Finds the runs under the folders as ``recipes/plot.py`` does (grouped by task, method and
+condition) and writes, per group:
+
+* ``<out>_steps.csv``: at each evaluation step, the mean success rate across seeds and
+  its 95 % bootstrap interval (percentile, ``--resamples`` resamples of the seeds);
+* ``<out>_effort.csv``: success against the teacher's effort, ``eval/cumulative_corrections``
+  (corrections for the COACH methods, expert labels for DAgger): at each effort level, each
+  seed's success at its last evaluation within that effort (seeds that had not reached an
+  evaluation by then are left out, and counted in ``seeds``);
+* ``<out>_summary.csv``: final success, and the effort and step at which each seed's
+  success first reached ``--threshold`` (seeds that never did are counted apart);
+* ``<out>.png/.pdf``: both curves, with the bands; the summary as a Markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+from collections import defaultdict
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only: no display needed
+import matplotlib.pyplot as plt  # noqa: E402
+import torch  # noqa: E402
+from plot import LABEL, STYLE, Group, group_of, scalars, selected_runs  # noqa: E402
+
+EFFORT_LEVELS = (500, 1000, 2000, 3000, 5000, 7500, 10000, 15000, 20000, 30000, 50000, 75000)
+
+
+def bootstrap_interval(
+    values: list[float], resamples: int, generator: torch.Generator
+) -> tuple[float, float, float]:
+    """``(mean, low, high)``: the mean and its 95 % percentile bootstrap interval."""
+    x = torch.tensor(values, dtype=torch.float64)
+    if x.numel() == 1:
+        return float(x[0]), float(x[0]), float(x[0])
+    index = torch.randint(0, x.numel(), (resamples, x.numel()), generator=generator)
+    means = x[index].mean(-1)
+    low, high = torch.quantile(means, torch.tensor([0.025, 0.975], dtype=torch.float64))
+    return float(x.mean()), float(low), float(high)
+
+
+def per_seed_curves(runs: list[Path]) -> dict[Group, list[list[tuple[int, float, float]]]]:
+    """Per group, per seed: ``(step, cumulative effort, success)`` at each evaluation."""
+    out: dict[Group, list] = defaultdict(list)
+    for run in runs:
+        rows = scalars(run, prefix="eval/")
+        curve = [
+            (int(step), row["cumulative_corrections"], row["success_rate"])
+            for step, row in sorted(rows.items())
+            if "success_rate" in row and "cumulative_corrections" in row
+        ]
+        if curve:
+            out[group_of(run)].append(curve)
+    return out
+
+
+def first_reach(curve: list[tuple[int, float, float]], threshold: float):
+    return next(((step, effort) for step, effort, s in curve if s >= threshold), None)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("roots", nargs="+", type=Path, help="folders holding run folders")
+    parser.add_argument("--out", type=Path, default=Path("figures/compare"))
+    parser.add_argument(
+        "--select", action="append", default=[], metavar="KEY=VALUE[,...]", help="as in plot.py"
+    )
+    parser.add_argument("--resamples", type=int, default=10000)
+    parser.add_argument("--threshold", type=float, default=0.9)
+    parser.add_argument("--seed", type=int, default=0, help="seed of the bootstrap resampling")
+    args = parser.parse_args()
+    if args.resamples < 1:
+        parser.error(f"--resamples must be >= 1, got {args.resamples}.")
+    if not 0.0 < args.threshold <= 1.0:
+        parser.error(f"--threshold must lie in (0, 1], got {args.threshold}.")
+    runs = selected_runs(parser, args.roots, args.select)
+    curves = per_seed_curves(runs)
+    if not curves:
+        parser.error(f"no evaluated runs under {args.roots}")
+    g = torch.Generator().manual_seed(args.seed)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    name = args.out.name
+    steps_rows, effort_rows, summary_rows = [], [], []
+    for group, seeds in sorted(curves.items()):
+        key = {"task": group.task, "method": group.method, "condition": group.condition}
+        for step in sorted({p[0] for c in seeds for p in c}):
+            values = [s for c in seeds for st, _, s in c if st == step]
+            m, lo, hi = bootstrap_interval(values, args.resamples, g)
+            steps_rows.append(
+                {**key, "step": step, "mean": m, "low": lo, "high": hi, "seeds": len(values)}
+            )
+        for level in EFFORT_LEVELS:
+            values = [within[-1][2] for c in seeds if (within := [p for p in c if p[1] <= level])]
+            if values:
+                m, lo, hi = bootstrap_interval(values, args.resamples, g)
+                effort_rows.append(
+                    {**key, "effort": level, "mean": m, "low": lo, "high": hi, "seeds": len(values)}
+                )
+        reached = [r for c in seeds if (r := first_reach(c, args.threshold)) is not None]
+        final = [c[-1][2] for c in seeds]
+        row = {**key, "seeds": len(seeds), "final_step": min(c[-1][0] for c in seeds)}
+        for label, values in (
+            ("final_success", final),
+            ("final_effort", [c[-1][1] for c in seeds]),
+            ("step_to_threshold", [float(r[0]) for r in reached]),
+            ("effort_to_threshold", [float(r[1]) for r in reached]),
+        ):
+            m, lo, hi = bootstrap_interval(values, args.resamples, g) if values else (math.nan,) * 3
+            row.update({f"{label}_mean": m, f"{label}_low": lo, f"{label}_high": hi})
+        row["seeds_reaching_threshold"] = len(reached)
+        summary_rows.append(row)
+    for suffix, rows in (
+        ("_steps", steps_rows),
+        ("_effort", effort_rows),
+        ("_summary", summary_rows),
+    ):
+        with args.out.with_name(name + suffix + ".csv").open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(
+                {k: f"{v:.4f}" if isinstance(v, float) else v for k, v in r.items()} for r in rows
+            )
+    draw(steps_rows, effort_rows, args.out)
+    print(markdown(summary_rows, args.threshold))
+
+
+def draw(steps_rows: list[dict], effort_rows: list[dict], out: Path) -> None:
+    tasks = sorted({r["task"] for r in steps_rows})
+    fig, axes = plt.subplots(2, len(tasks), figsize=(5 * len(tasks), 7), squeeze=False)
+    for column, task in enumerate(tasks):
+        for row, (rows, x, xlabel) in enumerate(
+            (
+                (steps_rows, "step", "time step"),
+                (effort_rows, "effort", "teacher effort (corrections or labels)"),
+            )
+        ):
+            ax = axes[row][column]
+            groups = sorted({(r["method"], r["condition"]) for r in rows if r["task"] == task})
+            for method, condition in groups:
+                pts = [
+                    r
+                    for r in rows
+                    if (r["task"], r["method"], r["condition"]) == (task, method, condition)
+                ]
+                xs = [p[x] for p in pts]
+                (line,) = ax.plot(
+                    xs,
+                    [100 * p["mean"] for p in pts],
+                    STYLE.get(method, "--"),
+                    label=f"{LABEL.get(method, method)} ({max(p['seeds'] for p in pts)} seeds)",
+                )
+                ax.fill_between(
+                    xs,
+                    [100 * p["low"] for p in pts],
+                    [100 * p["high"] for p in pts],
+                    color=line.get_color(),
+                    alpha=0.15,
+                    linewidth=0,
+                )
+            if x == "effort":
+                ax.set_xscale("log")
+            ax.set_title(task)
+            ax.set_ylim(-3, 103)
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel("success rate (%), 95 % bootstrap band")
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=7)
+    fig.tight_layout()
+    for suffix in (".png", ".pdf"):
+        fig.savefig(out.with_name(out.name + suffix), dpi=130)
+    plt.close(fig)
+
+
+def markdown(rows: list[dict], threshold: float) -> str:
+    def ci(r: dict, label: str, fmt: str) -> str:
+        m, lo, hi = (r[f"{label}_{k}"] for k in ("mean", "low", "high"))
+        return "-" if math.isnan(m) else f"{m:{fmt}} [{lo:{fmt}}, {hi:{fmt}}]"
+
+    lines = [
+        f"| task | method | seeds | final success | effort at the end | seeds reaching "
+        f"{threshold:g} | step to {threshold:g} | effort to {threshold:g} |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['task']} | {LABEL.get(r['method'], r['method'])} | {r['seeds']} "
+            f"| {ci(r, 'final_success', '.2f')} | {ci(r, 'final_effort', '.0f')} "
+            f"| {r['seeds_reaching_threshold']} | {ci(r, 'step_to_threshold', '.0f')} "
+            f"| {ci(r, 'effort_to_threshold', '.0f')} |"
+        )
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,67 @@
+"""recipes/compare.py: bootstrap intervals and success against the teacher's effort."""
+
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+import torch
+from test_plot import fake_run
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "recipes"))
+from compare import bootstrap_interval, first_reach  # noqa: E402
+
+
+def test_bootstrap_interval():
+    g = torch.Generator().manual_seed(0)
+    assert bootstrap_interval([0.5, 0.5, 0.5], 100, g) == (0.5, 0.5, 0.5)  # exact in binary
+    m, lo, hi = bootstrap_interval([0.0, 1.0] * 10, 4000, g)
+    assert m == 0.5
+    # the mean of 20 fair coin flips: standard error 0.5 / sqrt(20) = 0.112, so the 95 %
+    # interval is about 0.5 -+ 0.22; a resample mean moves in steps of 1/20
+    assert 0.25 <= lo <= 0.33 and 0.67 <= hi <= 0.75
+
+
+def test_first_reach():
+    curve = [(1000, 100.0, 0.2), (2000, 250.0, 0.9), (3000, 400.0, 1.0)]
+    assert first_reach(curve, 0.9) == (2000, 250.0)
+    assert first_reach(curve, 1.0) == (3000, 400.0)
+    assert first_reach(curve[:1], 0.9) is None
+
+
+def test_compare_against_effort(tmp_path):
+    # fake_run: corrections 100 * (i + 1) * len(method) at step 1000 * (i + 1)
+    fake_run(tmp_path / "runs" / "a", "dagger", [0.2, 0.6, 1.0])  # effort 600, 1200, 1800
+    fake_run(tmp_path / "runs" / "b", "dagger", [0.4, 1.0, 1.0])
+    fake_run(tmp_path / "runs" / "c", "coach", [0.0, 0.2, 0.4])  # effort 500, 1000, 1500
+    out = tmp_path / "fig" / "x"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "recipes" / "compare.py"),
+            str(tmp_path / "runs"),
+            "--out",
+            str(out),
+            "--resamples",
+            "500",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "fig" / "x.png").stat().st_size > 1000
+    effort = list(csv.DictReader((tmp_path / "fig" / "x_effort.csv").open()))
+    dagger = {int(r["effort"]): r for r in effort if r["method"] == "dagger"}
+    assert 500 not in dagger  # no dagger evaluation within 500 labels
+    assert float(dagger[1000]["mean"]) == 0.3 and dagger[1000]["seeds"] == "2"
+    assert float(dagger[2000]["mean"]) == 1.0
+    coach = {int(r["effort"]): r for r in effort if r["method"] == "coach"}
+    assert float(coach[500]["mean"]) == 0.0 and float(coach[1000]["mean"]) == 0.2
+    summary = {r["method"]: r for r in csv.DictReader((tmp_path / "fig" / "x_summary.csv").open())}
+    assert summary["dagger"]["seeds_reaching_threshold"] == "2"
+    # seed a reaches 0.9 at step 3000 (1800 labels), seed b at 2000 (1200 labels)
+    assert float(summary["dagger"]["effort_to_threshold_mean"]) == 1500.0
+    assert summary["coach"]["seeds_reaching_threshold"] == "0"
+    assert "| plate-slide | DAgger | 2 |" in proc.stdout
