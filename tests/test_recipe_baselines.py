@@ -2,14 +2,16 @@
 recipes/train.py on plate-slide."""
 
 import math
+from pathlib import Path
 
 import pytest
 import torch
+from hydra import compose, initialize_config_dir
 from test_recipe import train
 
 from torchrl_coach.checkpoint import load_checkpoint
 from torchrl_coach.envs import make_env
-from torchrl_coach.experiment import evaluate, load_policy
+from torchrl_coach.experiment import evaluate, load_policy, validate_config
 from torchrl_coach.tracking import read_scalars
 
 
@@ -86,3 +88,12 @@ def test_bad_dagger_config_fails_before_training(tmp_path, override, message):
     assert proc.returncode != 0
     assert message in proc.stderr, proc.stderr[-2000:]
     assert not (tmp_path / "logs").exists()  # nothing was started
+
+
+@pytest.mark.parametrize("method", ["coach", "dagger"])
+def test_baselines_are_refused_with_a_person_as_teacher(method):
+    configs = Path(__file__).resolve().parents[1] / "configs"
+    with initialize_config_dir(str(configs), version_base="1.3"):
+        cfg = compose("teach", overrides=[f"method={method}"])
+    with pytest.raises(ValueError, match=f"method={method} runs with the simulated teacher"):
+        validate_config(cfg)
