@@ -138,7 +138,7 @@ def test_bad_arguments():
     with pytest.raises(ValueError, match="needs a human_model"):
         CoachUpdater("bd_coach", policy=policy, buffer=buffer, error_magnitude=0.1)
     with pytest.raises(ValueError, match="unknown method"):
-        CoachUpdater("coach", policy=policy, buffer=buffer, error_magnitude=0.1)
+        CoachUpdater("tamer", policy=policy, buffer=buffer, error_magnitude=0.1)
     with pytest.raises(ValueError, match="buffer_sampling_rate"):
         CoachUpdater(
             "d_coach", policy=policy, buffer=buffer, error_magnitude=0.1, buffer_sampling_rate=0

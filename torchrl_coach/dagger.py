@@ -274,7 +274,8 @@ class DAggerLearner:
 
     The regression is TorchRL's :class:`~torchrl.objectives.BCLoss` with the mean
     squared error between ``pi_hat(s)`` and ``pi*(s)`` (the loss for a deterministic
-    continuous actor), one Adam step per mini-batch, ``epochs`` passes over ``D`` per
+    continuous actor; the COACH losses halve it, which Adam's steps do not see, up to its
+    epsilon), one Adam step per mini-batch, ``epochs`` passes over ``D`` per
     iteration. ``pi_hat_{i+1}`` starts from ``pi_hat_i``'s weights and optimizer state
     (Algorithm 1 does not say; retraining from scratch would discard what ``D`` already
     taught for no gain in what the loss sees).
