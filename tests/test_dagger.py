@@ -237,11 +237,12 @@ def test_training_on_the_aggregate_regresses_onto_the_expert():
 def test_best_on_validation_keeps_the_best_and_the_later_on_a_tie():
     policy = make_policy(2, 2)
     best = BestOnValidation()
-    assert best.offer(2, (0.4, 10.0), policy)
+    assert best.offer(2, (0.4, -100.0), policy)
     with torch.no_grad():
         next(policy.parameters()).add_(1.0)
-    assert not best.offer(3, (0.2, 99.0), policy)  # lower success: kept the first
+    assert not best.offer(3, (0.2, -50.0), policy)  # lower success: kept the first
+    assert not best.offer(3, (0.4, -120.0), policy)  # as often, but slower
     assert best.index == 2
-    assert best.offer(4, (0.4, 10.0), policy)  # a tie: the later network
+    assert best.offer(4, (0.4, -100.0), policy)  # a tie: the later network
     assert best.index == 4
     assert torch.equal(best.state["module.0.weight"], policy.state_dict()["module.0.weight"])

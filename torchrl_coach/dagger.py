@@ -372,8 +372,9 @@ def run_dagger(
 class BestOnValidation:
     """Line 15: keeps the ``pi_hat_i`` with the best validation score seen so far.
 
-    Scores compare as tuples (success rate, then mean return); on a tie the later
-    network wins, having been trained on more of ``D``.
+    Scores compare as tuples, e.g. (success rate, minus the mean episode length: an
+    episode ends at success, so the shorter the sooner); on a tie the later network wins,
+    having been trained on more of ``D``.
     """
 
     def __init__(self) -> None:

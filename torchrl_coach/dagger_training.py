@@ -21,7 +21,8 @@ Schedule of a run of ``N`` iterations of ``T`` steps (env steps ``1 .. N T``):
   is the expert itself, which the network does not yet imitate);
 * line 15: each ``pi_hat_{i+1}`` runs ``dagger.validation_episodes`` greedy episodes in
   a validation env (seeded apart from the training and evaluation envs); the one with
-  the highest validation success rate (ties: the higher mean return, then the later one)
+  the highest validation success rate (ties: the shorter mean episode, i.e. the sooner
+  success, then the later network)
   is returned, saved in ``models.pt`` and evaluated once more at the end
   (``returned/*``). The last network is saved in ``last_policy.pt``.
 
@@ -158,7 +159,9 @@ def train_dagger(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     def after_train(i: int, beta: float, rollout: TensorDictBase, loss: float) -> None:
         state["loss"] = loss
         validation = evaluate(policy, validation_env, settings.validation_episodes)
-        best.offer(i + 1, (validation["success_rate"], validation["return"]), policy)
+        # not the return: episodes end at success, so a sooner success earns less of it
+        score = (validation["success_rate"], -validation["episode_length"])
+        best.offer(i + 1, score, policy)
         log_metrics(
             loggers,
             {
@@ -169,6 +172,7 @@ def train_dagger(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                 "dagger/loss_bc": loss,
                 "dagger/validation_success_rate": validation["success_rate"],
                 "dagger/validation_return": validation["return"],
+                "dagger/validation_episode_length": validation["episode_length"],
                 "dagger/best_iteration": best.index,
             },
             i * T,
