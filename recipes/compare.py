@@ -185,14 +185,15 @@ def markdown(rows: list[dict], threshold: float) -> str:
         return "-" if math.isnan(m) else f"{m:{fmt}} [{lo:{fmt}}, {hi:{fmt}}]"
 
     lines = [
-        f"| task | method | seeds | final success | effort at the end | seeds reaching "
+        f"| task | method | condition | seeds | last step | success there | effort there "
+        f"| seeds reaching "
         f"{threshold:g} | step to {threshold:g} | effort to {threshold:g} |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in rows:
         lines.append(
-            f"| {r['task']} | {LABEL.get(r['method'], r['method'])} | {r['seeds']} "
-            f"| {ci(r, 'final_success', '.2f')} | {ci(r, 'final_effort', '.0f')} "
+            f"| {r['task']} | {LABEL.get(r['method'], r['method'])} | {r['condition']} "
+            f"| {r['seeds']} | {r['final_step']} | {ci(r, 'final_success', '.2f')} | {ci(r, 'final_effort', '.0f')} "
             f"| {r['seeds_reaching_threshold']} | {ci(r, 'step_to_threshold', '.0f')} "
             f"| {ci(r, 'effort_to_threshold', '.0f')} |"
         )

@@ -110,6 +110,11 @@ def matches(run: Path, selects: list[dict[str, str]]) -> bool:
 def group_of(run: Path) -> Group:
     cfg = run_config(run)
     condition = f"e={cfg.error_magnitude}, K={cfg.buffer_size}"
+    if cfg.method.name == "coach":  # no buffer
+        condition = f"e={cfg.error_magnitude}"
+    elif cfg.method.name == "dagger":  # neither e nor K
+        d = cfg.dagger
+        condition = f"T={d.steps_per_iteration}, p={d.beta} {d.beta_schedule}"
     if not str(cfg.env.name).startswith("kuka"):
         condition += f", {cfg.observation}"
     return Group(str(cfg.env.name), str(cfg.method.name), condition)

@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import torch
+from omegaconf import OmegaConf
 from test_plot import fake_run
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -32,8 +33,11 @@ def test_first_reach():
 
 def test_compare_against_effort(tmp_path):
     # fake_run: corrections 100 * (i + 1) * len(method) at step 1000 * (i + 1)
-    fake_run(tmp_path / "runs" / "a", "dagger", [0.2, 0.6, 1.0])  # effort 600, 1200, 1800
-    fake_run(tmp_path / "runs" / "b", "dagger", [0.4, 1.0, 1.0])
+    for name, success in (("a", [0.2, 0.6, 1.0]), ("b", [0.4, 1.0, 1.0])):
+        fake_run(tmp_path / "runs" / name, "dagger", success)  # effort 600, 1200, 1800
+        config = tmp_path / "runs" / name / "config.yaml"  # with the dagger.* settings
+        dagger = OmegaConf.load(ROOT / "configs" / "method" / "dagger.yaml")
+        OmegaConf.save(OmegaConf.merge(OmegaConf.load(config), dagger), config)
     fake_run(tmp_path / "runs" / "c", "coach", [0.0, 0.2, 0.4])  # effort 500, 1000, 1500
     out = tmp_path / "fig" / "x"
     proc = subprocess.run(
@@ -64,4 +68,4 @@ def test_compare_against_effort(tmp_path):
     # seed a reaches 0.9 at step 3000 (1800 labels), seed b at 2000 (1200 labels)
     assert float(summary["dagger"]["effort_to_threshold_mean"]) == 1500.0
     assert summary["coach"]["seeds_reaching_threshold"] == "0"
-    assert "| plate-slide | DAgger | 2 |" in proc.stdout
+    assert "| plate-slide | DAgger | T=5000, p=0.5 decay, relative | 2 | 3000 |" in proc.stdout
