@@ -9,8 +9,9 @@ condition) and writes, per group:
   its 95 % bootstrap interval (percentile, ``--resamples`` resamples of the seeds);
 * ``<out>_effort.csv``: success against the teacher's effort, ``eval/cumulative_corrections``
   (corrections for the COACH methods, expert labels for DAgger): at each effort level, each
-  seed's success at its last evaluation within that effort (seeds that had not reached an
-  evaluation by then are left out, and counted in ``seeds``);
+  seed's success at its last evaluation within that effort (left out: seeds without an
+  evaluation by then, and runs still short of their ``total_steps`` past their last effort;
+  ``seeds`` counts the rest);
 * ``<out>_summary.csv``: final success, and the effort and step at which each seed's
   success first reached ``--threshold`` (seeds that never did are counted apart);
 * ``<out>.png/.pdf``: both curves, with the bands; the summary as a Markdown table.
@@ -29,7 +30,7 @@ import matplotlib
 matplotlib.use("Agg")  # files only: no display needed
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
-from plot import LABEL, STYLE, Group, group_of, scalars, selected_runs  # noqa: E402
+from plot import LABEL, STYLE, Group, group_of, run_config, scalars, selected_runs  # noqa: E402
 
 EFFORT_LEVELS = (500, 1000, 2000, 3000, 5000, 7500, 10000, 15000, 20000, 30000, 50000, 75000)
 
@@ -58,6 +59,9 @@ def per_seed_curves(runs: list[Path]) -> dict[Group, list[list[tuple[int, float,
             if "success_rate" in row and "cumulative_corrections" in row
         ]
         if curve:
+            cfg = run_config(run)
+            if curve[-1][0] < int(cfg.total_steps):  # unfinished: no claim past its last eval
+                curve.append((curve[-1][0], math.inf, math.nan))
             out[group_of(run)].append(curve)
     return out
 
@@ -92,18 +96,24 @@ def main() -> None:
     for group, seeds in sorted(curves.items()):
         key = {"task": group.task, "method": group.method, "condition": group.condition}
         for step in sorted({p[0] for c in seeds for p in c}):
-            values = [s for c in seeds for st, _, s in c if st == step]
+            values = [s for c in seeds for st, e, s in c if st == step and e != math.inf]
             m, lo, hi = bootstrap_interval(values, args.resamples, g)
             steps_rows.append(
                 {**key, "step": step, "mean": m, "low": lo, "high": hi, "seeds": len(values)}
             )
         for level in EFFORT_LEVELS:
-            values = [within[-1][2] for c in seeds if (within := [p for p in c if p[1] <= level])]
+            values = []
+            for c in seeds:
+                within = [p for p in c if p[1] <= level]
+                unfinished = c[-1][1] == math.inf  # the marker per_seed_curves appends
+                if within and not (unfinished and len(within) == len(c) - 1 and level > c[-2][1]):
+                    values.append(within[-1][2])
             if values:
                 m, lo, hi = bootstrap_interval(values, args.resamples, g)
                 effort_rows.append(
                     {**key, "effort": level, "mean": m, "low": lo, "high": hi, "seeds": len(values)}
                 )
+        seeds = [[p for p in c if p[1] != math.inf] for c in seeds]
         reached = [r for c in seeds if (r := first_reach(c, args.threshold)) is not None]
         final = [c[-1][2] for c in seeds]
         row = {**key, "seeds": len(seeds), "final_step": min(c[-1][0] for c in seeds)}

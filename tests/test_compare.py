@@ -37,7 +37,9 @@ def test_compare_against_effort(tmp_path):
         fake_run(tmp_path / "runs" / name, "dagger", success)  # effort 600, 1200, 1800
         config = tmp_path / "runs" / name / "config.yaml"  # with the dagger.* settings
         dagger = OmegaConf.load(ROOT / "configs" / "method" / "dagger.yaml")
-        OmegaConf.save(OmegaConf.merge(OmegaConf.load(config), dagger), config)
+        OmegaConf.save(
+            OmegaConf.merge(OmegaConf.load(config), dagger, {"total_steps": 3000}), config
+        )
     fake_run(tmp_path / "runs" / "c", "coach", [0.0, 0.2, 0.4])  # effort 500, 1000, 1500
     out = tmp_path / "fig" / "x"
     proc = subprocess.run(
@@ -63,6 +65,8 @@ def test_compare_against_effort(tmp_path):
     assert float(dagger[2000]["mean"]) == 1.0
     coach = {int(r["effort"]): r for r in effort if r["method"] == "coach"}
     assert float(coach[500]["mean"]) == 0.0 and float(coach[1000]["mean"]) == 0.2
+    # the coach run stopped at step 3000 of its 75000 (1500 corrections): nothing said beyond
+    assert max(coach) == 1000
     summary = {r["method"]: r for r in csv.DictReader((tmp_path / "fig" / "x_summary.csv").open())}
     assert summary["dagger"]["seeds_reaching_threshold"] == "2"
     # seed a reaches 0.9 at step 3000 (1800 labels), seed b at 2000 (1200 labels)
