@@ -52,8 +52,8 @@ from torchrl_coach.results import (  # noqa: E402
 from torchrl_coach.tracking import LOG_SUBDIR  # noqa: E402
 from torchrl_coach.wandb_runs import find_wandb_runs, read_wandb_csv  # noqa: E402
 
-STYLE = {"bd_coach": "-", "d_coach": ":"}
-LABEL = {"bd_coach": "BD-COACH", "d_coach": "D-COACH"}
+STYLE = {"bd_coach": "-", "d_coach": ":", "coach": "-.", "dagger": "--"}
+LABEL = {"bd_coach": "BD-COACH", "d_coach": "D-COACH", "coach": "COACH", "dagger": "DAgger"}
 
 
 def parse_select(text: str) -> dict[str, str]:
@@ -156,6 +156,23 @@ def markdown_table(rows: list[dict[str, str]]) -> str:
     return "\n".join(lines)
 
 
+def selected_runs(
+    parser: argparse.ArgumentParser, found: list[Run], select: list[str], sources: list
+) -> list[Run]:
+    """The runs of ``found`` matching any ``--select``; a usage error if there are none."""
+    try:
+        selects = [parse_select(text) for text in select]
+    except ValueError as err:
+        parser.error(str(err))
+    runs = [run for run in found if matches(run, selects)]
+    if not runs:
+        parser.error(
+            f"no runs (run folders with {LOG_SUBDIR}/scalars, W&B runs) under {sources}"
+            + (f" matching --select {select}" if selects else "")
+        )
+    return runs
+
+
 @report_errors  # no runs found, a bad folder: one "error: ..." line
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -200,10 +217,6 @@ def main() -> None:
     args = parser.parse_args()
     if args.smooth < 1:
         parser.error(f"--smooth must be >= 1 episode, got {args.smooth}.")
-    try:
-        selects = [parse_select(text) for text in args.select]
-    except ValueError as err:
-        parser.error(str(err))
     if not (args.roots or args.wandb or args.wandb_runs):
         parser.error("give run folders, --wandb FOLDER or --wandb-runs CSV --wandb-chart CSV.")
     if bool(args.wandb_runs) != bool(args.wandb_chart):
@@ -216,13 +229,7 @@ def main() -> None:
             found += read_wandb_csv(args.wandb_runs, args.wandb_chart)
         except (OSError, ValueError) as err:
             parser.error(str(err))
-    runs = [run for run in found if matches(run, selects)]
-    if not runs:
-        parser.error(
-            f"no runs (run folders with {LOG_SUBDIR}/scalars, W&B runs) under "
-            f"{[*args.roots, *args.wandb, *args.wandb_chart]}"
-            + (f" matching --select {args.select}" if selects else "")
-        )
+    runs = selected_runs(parser, found, args.select, [*args.roots, *args.wandb, *args.wandb_chart])
     args.out.parent.mkdir(parents=True, exist_ok=True)
     success = aggregate(runs, "eval/", "success_rate")
     draw(

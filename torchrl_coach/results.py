@@ -72,6 +72,11 @@ def run_config(run: Run) -> DictConfig:
 def group_of(run: Run) -> Group:
     cfg = run_config(run)
     condition = f"e={cfg.error_magnitude}, K={cfg.buffer_size}"
+    if cfg.method.name == "coach":  # no buffer
+        condition = f"e={cfg.error_magnitude}"
+    elif cfg.method.name == "dagger":  # neither e nor K
+        d = cfg.dagger
+        condition = f"T={d.steps_per_iteration}, p={d.beta} {d.beta_schedule}"
     if not str(cfg.env.name).startswith("kuka"):
         condition += f", {cfg.observation}"
     oracle_action = oracle_action_of(cfg)

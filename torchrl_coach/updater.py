@@ -1,7 +1,7 @@
-"""The D-COACH / BD-COACH update schedule, one time step at a time.
+"""The COACH / D-COACH / BD-COACH update schedule, one time step at a time.
 
-:class:`CoachUpdater` applies Algorithm 3 (D-COACH) or Algorithm 4
-(BD-COACH) of the thesis exactly as written. Feed it every time step, in
+:class:`CoachUpdater` applies Algorithm 2 (basic COACH), Algorithm 3
+(D-COACH) or Algorithm 4 (BD-COACH) of the thesis exactly as written. Feed it every time step, in
 order, after the step was taken and judged by the teacher; the policy that
 acts at step ``t`` has then absorbed every update of the steps before ``t``.
 """
@@ -28,8 +28,8 @@ from torchrl_coach.corrective_loss import (
 from torchrl_coach.human_model_loss import HumanModelLoss, human_model_loss
 from torchrl_coach.models import plain_network
 
-METHODS = ("d_coach", "bd_coach")
-Method = Literal["d_coach", "bd_coach"]
+METHODS = ("d_coach", "bd_coach", "coach")
+Method = Literal["d_coach", "bd_coach", "coach"]
 
 
 def check_method(method: str) -> str:
@@ -57,7 +57,7 @@ class StepPlan:
 def plan_step(
     method: str, t: int, corrected: Any, buffer_len: Any, batch_size: int, b: int
 ) -> StepPlan:
-    """Which updates Algorithm 3 (D-COACH) or 4 (BD-COACH) makes at step ``t``.
+    """Which updates Algorithm 2 (COACH), 3 (D-COACH) or 4 (BD-COACH) makes at step ``t``.
 
     ``corrected`` says whether ``h_t != 0`` and ``buffer_len`` is the buffer's
     size before step ``t``; both may be tensors (one entry per run), and the
@@ -66,6 +66,14 @@ def plan_step(
     """
     scheduled = t % b == 0
     ready_after_append = (buffer_len + corrected) >= batch_size
+    if method == "coach":
+        # Algorithm 2: lines 7-11, the single update only; nothing is stored or replayed.
+        return StepPlan(
+            single_update=corrected,
+            batch_before_append=corrected & False,
+            append=corrected & False,
+            batch_update=corrected & False,
+        )
     if method == "bd_coach":
         # Algorithm 4: lines 7-12, then lines 13-18 on a correction or every b steps.
         return StepPlan(
@@ -205,10 +213,12 @@ class FastPath:
 
 
 class CoachUpdater:
-    """Algorithm 3 (D-COACH) or Algorithm 4 (BD-COACH) for one time step at a time.
+    """Algorithm 2 (COACH), 3 (D-COACH) or 4 (BD-COACH) for one time step at a time.
 
     At every step ``t = 1, 2, ...``, with ``h_t`` the teacher's feedback:
 
+    * COACH: if ``h_t != 0``, the single update of the policy with
+      ``(s_t, clip(a_t + e h_t))``, and nothing else (no buffer: ``buffer=None``).
     * D-COACH: if ``h_t != 0``, a single update of the policy with
       ``(s_t, clip(a_t + e h_t))``, a batch update from the buffer, then
       ``(s_t, a_t, h_t)`` is appended; if ``t mod b == 0``, a batch update.
@@ -223,10 +233,11 @@ class CoachUpdater:
     one optimizer (Adam) step.
 
     Args:
-        method: ``"d_coach"`` or ``"bd_coach"``.
+        method: ``"coach"``, ``"d_coach"`` or ``"bd_coach"``.
         policy: the policy module (also the one acting in the environment),
             reading ``observation_key`` and writing ``action_key``.
-        buffer: the corrections buffer (see :func:`~torchrl_coach.make_correction_buffer`).
+        buffer: the corrections buffer (see :func:`~torchrl_coach.make_correction_buffer`);
+            ``None`` for COACH, which keeps none.
         error_magnitude: ``e``, scalar or one value per action dimension.
         action_spec: bounds that clip the corrected actions.
         human_model: ``H(s, a)``, required for BD-COACH, reading
@@ -275,7 +286,7 @@ class CoachUpdater:
         method: Method | str,
         *,
         policy: TensorDictModule,
-        buffer: TensorDictReplayBuffer,
+        buffer: TensorDictReplayBuffer | None,
         error_magnitude: float | torch.Tensor | list[float],
         action_spec: TensorSpec | None = None,
         human_model: TensorDictModule | None = None,
@@ -291,11 +302,20 @@ class CoachUpdater:
         self.method = check_method(method)
         if self.method == "bd_coach" and human_model is None:
             raise ValueError("method='bd_coach' needs a human_model (H(s, a)).")
+        if (buffer is None) != (self.method == "coach"):
+            raise ValueError(
+                f"method={self.method!r} "
+                + (
+                    "keeps no corrections buffer: pass buffer=None."
+                    if buffer is not None
+                    else "needs a corrections buffer."
+                )
+            )
         check_update_settings(buffer_sampling_rate, policy_lr, human_model_lr)
         self.policy = policy
         self.human_model = human_model if self.method == "bd_coach" else None
         self.buffer = buffer
-        self._buffer_device = getattr(buffer.storage, "device", None)
+        self._buffer_device = getattr(getattr(buffer, "storage", None), "device", None)
         self.b = buffer_sampling_rate
         self.predicted_feedback_key = unravel_key(predicted_feedback_key)
         # What a buffer entry holds, in this order: (s, a, h).
@@ -360,8 +380,10 @@ class CoachUpdater:
         # benchmarks/bench_updater.py times both). Only for a buffer like
         # make_correction_buffer's: uniform sampler, no transforms.
         transform = getattr(buffer, "_transform", None)
-        plain_buffer = type(buffer.sampler) is RandomSampler and not (
-            transform is not None and len(transform)
+        plain_buffer = (
+            buffer is not None
+            and type(buffer.sampler) is RandomSampler
+            and not (transform is not None and len(transform))
         )
         self._fast_path = FastPath(
             networks=fast_path and networks, buffer=fast_path and plain_buffer, adam=fast_path
@@ -386,7 +408,7 @@ class CoachUpdater:
     # --- the schedule ------------------------------------------------------------------
     @property
     def batch_size(self) -> int:
-        return self.buffer.batch_size
+        return self.buffer.batch_size if self.buffer is not None else 0
 
     def step(self, transition: TensorDictBase) -> dict[str, Any]:
         """Applies the algorithm to one time step ``t`` (``transition`` has one element)."""
@@ -398,9 +420,8 @@ class CoachUpdater:
         self.t += 1
         correction = self._correction(transition)
         corrected = correction is not None
-        plan = plan_step(
-            self.method, self.t, corrected, len(self.buffer), self.buffer.batch_size, self.b
-        )
+        buffer_len = len(self.buffer) if self.buffer is not None else 0
+        plan = plan_step(self.method, self.t, corrected, buffer_len, self.batch_size, self.b)
         # Order valid for both algorithms: BD-COACH's single update reads no
         # buffer, so appending before or after it is the same.
         if plan.single_update:
