@@ -18,6 +18,7 @@ from torchrl_coach.checkpoint import load_checkpoint
 from torchrl_coach.experiment import build_run, load_policy, make_collector, validate_config
 from torchrl_coach.human_model_loss import human_model_loss
 from torchrl_coach.masked_adam import MaskedAdam
+from torchrl_coach.teachers import Oracle, SimulatedTeacher
 from torchrl_coach.tracking import read_scalars
 from torchrl_coach.vectorized import (
     StackedCorrectionBuffer,
@@ -260,30 +261,99 @@ def test_each_run_is_the_single_run(method, float64):
 
 
 # --- whole runs in Meta-World ----------------------------------------------------------
+class AlwaysCorrects(Oracle):
+    """An oracle far from every action: its teacher gives feedback exactly where P_h lets it."""
+
+    def action(self, tensordict):
+        return tensordict["action"] + 10.0
+
+
+def decision_margin(step: int) -> float:
+    """delta: a bound on |(a_oracle - a)_vectorized - (a_oracle - a)_plain| up to ``step``.
+
+    The test bounds the action drift of the vectorized run by D(25) = 1e-5 over the first
+    25 steps (rounding only) and by D(300) = 5e-3 over 300 steps. In between, the closed loop
+    amplifies a difference by a roughly constant factor per step (the action moves the
+    state, the state the next action and the data of the next update), so the drift up to
+    step t is bounded by the geometric interpolation D(t) = 1e-5 * 500 ** ((t - 25) / 275).
+    The oracle's raw command is a gain times the distance of the hand to its target, and the
+    hand moves by action / 100 per step, so the oracle's drift follows the hand's, itself the
+    accumulated action drift over the last steps: D(t) bounds it as well. delta = 2 D(t)
+    (measured on an Intel Xeon, seeds 7-10: the drift of a_oracle - a reaches 6e-7 by step
+    25, 2.3e-5 by step 100, 1.2e-4 by step 193, against 2 D = 2e-5, 1.1e-4, 9e-4).
+    """
+    return 2 * 1e-5 * 500 ** (max(step - 25, 0) / 275)
+
+
 def plain_trace(cfg, steps):
+    """The plain run's first t* steps (t* <= steps), t* the first step where P_h gives feedback
+    and some dimension's |a_oracle - a| lies within decision_margin of epsilon: there the
+    threshold may decide the other way in the vectorized run, whose action and oracle's
+    action differ by rounding, and from then on the two closed loops legitimately diverge.
+    """
     run = build_run(cfg)
     collector = make_collector(run, steps)
-    actions, feedback = [], []
-    for data in collector:
+    teacher = run.teacher
+    gate = SimulatedTeacher(
+        AlwaysCorrects(),
+        alpha=teacher.alpha,
+        tau=teacher.tau,
+        epsilon=teacher.epsilon,
+        seed=int(cfg.seed),
+    )
+    actions, feedback, losses, episode_ends = [], [], [], 0
+    for t, data in enumerate(collector):
+        # Where P_h gives no feedback the threshold decides nothing (h = 0 either way).
+        if gate(data).any():
+            distance = (teacher.oracle.action(data) - data["action"]).abs()
+            if bool(((distance - teacher.epsilon).abs() <= decision_margin(t)).any()):
+                break
         run.updater.step(data)
         actions.append(data["action"].reshape(-1).clone())
         feedback.append(data["next", "feedback"].reshape(-1).clone())
+        losses.append(run.updater.pop_losses())
+        episode_ends += int(data["next", "done"].any())
     collector.shutdown()
-    return torch.stack(actions), torch.stack(feedback), run
+    return torch.stack(actions), torch.stack(feedback), losses, episode_ends, run
 
 
-def vectorized_trace(cfg, steps):
+def vectorized_trace(cfg, steps, snapshot_at):
+    """Actions, feedback, per-step losses, and counts and weights after ``snapshot_at`` steps."""
     run = build_vectorized_run(cfg)
     td = run.env.reset()
-    actions, feedback = [], []
-    for _ in range(steps):
+    actions, feedback, losses, snapshots = [], [], [], {}
+    for t in range(steps):
         td = run.updater.policy(td)
         data, td = run.env.step_and_maybe_reset(td)
         run.updater.step(data)
         actions.append(data["action"].clone())
         feedback.append(data["next", "feedback"].clone())
+        losses.append(run.updater.pop_losses())
+        if t + 1 in snapshot_at:
+            snapshots[t + 1] = copy.deepcopy(
+                {
+                    "counts": run.updater.counts,
+                    "policy": [run.updater.policy_net.state_dict(r) for r in range(len(run.seeds))],
+                    "human_model": [
+                        run.updater.human_model_net.state_dict(r) for r in range(len(run.seeds))
+                    ]
+                    if run.updater.human_model_net is not None
+                    else None,
+                }
+            )
     run.close()
-    return torch.stack(actions, 1), torch.stack(feedback, 1), run
+    return torch.stack(actions, 1), torch.stack(feedback, 1), losses, snapshots
+
+
+def mean_losses(losses, run=None):
+    """Mean of each loss over the steps that made that update (per-step means, both traces)."""
+    sums, counts = {}, {}
+    for step in losses:
+        for k, v in step.items():
+            v = float(v if run is None else v[run])
+            if not math.isnan(v):
+                sums[k], counts[k] = sums.get(k, 0.0) + v, counts.get(k, 0) + 1
+    return {k: sums[k] / counts[k] for k in sums}
 
 
 @pytest.mark.parametrize(
@@ -292,13 +362,24 @@ def vectorized_trace(cfg, steps):
 def test_seeds_match_their_plain_runs(num_seeds, method, steps):
     # max_episode_steps=100: several episodes, ending at different steps in different seeds
     common = [f"method={method}", "env.max_episode_steps=100", "seed=7"]
-    actions, feedback, vec = vectorized_trace(config(*common, f"num_seeds={num_seeds}"), steps)
-    vec_losses = vec.updater.pop_losses()
-    for r, seed in enumerate(vec.seeds):
-        want_actions, want_feedback, plain = plain_trace(
-            config(*common[:-1], f"seed={seed}"), steps
-        )
-        assert torch.equal(feedback[r], want_feedback)  # the teacher saw the same steps
+    seeds = [7 + r for r in range(num_seeds)]
+    plains = [plain_trace(config(*common[:-1], f"seed={seed}"), steps) for seed in seeds]
+    decided = [len(p[0]) for p in plains]  # t* per seed
+    actions, feedback, vec_losses, snapshots = vectorized_trace(
+        config(*common, f"num_seeds={num_seeds}"), max(decided), set(decided)
+    )
+    for r, (want_actions, want_feedback, losses, episode_ends, plain) in enumerate(plains):
+        t_star, snapshot = decided[r], snapshots[decided[r]]
+        # t* > 100 = max_episode_steps: the comparison covers an episode's end and the reset,
+        # about ten batch updates (b = 10) and dozens of single updates. It holds because
+        # decision_margin stays below 1.1e-4 up to step 100, and the plain run's distances
+        # |a_oracle - a| come that close to epsilon only about once in 10^4 dimension-steps
+        # (measured on an Intel Xeon, seeds 7-10: t* = 222, 193, 243, 188 for bd_coach,
+        # 218, 151, 159, 263 for d_coach; seed 7 alone reaches the 200 steps).
+        assert t_star > 100 and episode_ends >= 1, (seeds[r], t_star)
+        # the teacher saw the same steps: exact up to t*, where its decisions are not
+        # within rounding of epsilon
+        assert torch.equal(feedback[r, :t_star], want_feedback)
         # float32 here (the recipe's dtype) and a closed loop: rounding differences in the
         # weights change the actions, hence the simulator's states, hence the data of later
         # updates, so no a-priori bound as for WEIGHTS_ATOL exists. The tolerances instead
@@ -309,22 +390,21 @@ def test_seeds_match_their_plain_runs(num_seeds, method, steps):
         # step (measured: 5.4e-4). The first 25 steps hold a few updates and the states
         # still agree to rounding: a forward pass of three layers of <= 512 terms rounds
         # by about 3 * sqrt(512) * u = 4e-6 (u = 6e-8): 1e-5 (measured: 3.9e-7). The
-        # feedback, schedule and counts are compared exactly.
+        # feedback, schedule and counts are compared exactly. All of it on the first t*
+        # steps of both runs.
         torch.testing.assert_close(actions[r, :25], want_actions[:25], atol=1e-5, rtol=0)
-        torch.testing.assert_close(actions[r], want_actions, atol=5e-3, rtol=0)
-        assert {k: int(v[r]) for k, v in vec.updater.counts.items()} == plain.updater.counts
-        for k, v in plain.updater.pop_losses().items():
-            assert math.isclose(float(vec_losses[k][r]), v, rel_tol=1e-4), k
+        torch.testing.assert_close(actions[r, :t_star], want_actions, atol=5e-3, rtol=0)
+        assert {k: int(v[r]) for k, v in snapshot["counts"].items()} == plain.updater.counts
+        got_losses = mean_losses(vec_losses[:t_star], r)
+        for k, v in mean_losses(losses).items():
+            assert math.isclose(got_losses[k], v, rel_tol=1e-4), k
         for k, v in plain.policy.state_dict().items():
-            torch.testing.assert_close(
-                vec.updater.policy_net.state_dict(r)[k], v, atol=1e-3, rtol=0
-            )
+            torch.testing.assert_close(snapshot["policy"][r][k], v, atol=1e-3, rtol=0)
         if method == "bd_coach":
             for k, v in plain.human_model.state_dict().items():
-                torch.testing.assert_close(
-                    vec.updater.human_model_net.state_dict(r)[k], v, atol=1e-3, rtol=0
-                )
-    assert feedback.abs().sum() > 0 and vec.updater.counts["single"].min() > 0
+                torch.testing.assert_close(snapshot["human_model"][r][k], v, atol=1e-3, rtol=0)
+        assert feedback[r, :t_star].abs().sum() > 0 and plain.updater.counts["single"] > 0
+    print("t* per seed:", dict(zip(seeds, decided)))
 
 
 def test_num_seeds_is_validated():
