@@ -243,11 +243,12 @@ def test_each_run_is_the_single_run(method, float64):
     losses = vec.pop_losses()
     for r, updater in enumerate(plain):
         assert {k: int(v[r]) for k, v in vec.counts.items()} == updater.counts
-        # Exact: the corrections each run holds (it went past K = 50: first in, first out).
-        held, want = vec.buffer.run_contents(r), updater.buffer[:]
-        assert len(want) == 50
-        for key in ("observation", "action", "feedback"):
-            assert torch.equal(held[key], want[key]), key
+        if method != "coach":  # COACH keeps no corrections buffer
+            # Exact: the corrections each run holds (it went past K = 50: first in, first out).
+            held, want = vec.buffer.run_contents(r), updater.buffer[:]
+            assert len(want) == 50
+            for key in ("observation", "action", "feedback"):
+                assert torch.equal(held[key], want[key]), key
         for k, v in updater.pop_losses().items():
             assert math.isclose(float(losses[k][r]), v, rel_tol=1e-9), k
         for k, v in updater.policy.state_dict().items():
