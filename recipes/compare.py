@@ -30,7 +30,7 @@ import matplotlib
 matplotlib.use("Agg")  # files only: no display needed
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
-from plot import LABEL, STYLE, selected_runs  # noqa: E402
+from plot import LABEL, STYLE, finish_panel, save_figure, selected_runs  # noqa: E402
 
 from torchrl_coach.results import Group, find_runs, group_of, run_config, scalars  # noqa: E402
 
@@ -179,16 +179,8 @@ def draw(steps_rows: list[dict], effort_rows: list[dict], out: Path) -> None:
                 )
             if x == "effort":
                 ax.set_xscale("log")
-            ax.set_title(task)
-            ax.set_ylim(-3, 103)
-            ax.set_xlabel(xlabel)
-            ax.set_ylabel("success rate (%), 95 % bootstrap band")
-            ax.grid(alpha=0.3)
-            ax.legend(fontsize=7)
-    fig.tight_layout()
-    for suffix in (".png", ".pdf"):
-        fig.savefig(out.with_name(out.name + suffix), dpi=130)
-    plt.close(fig)
+            finish_panel(ax, task, xlabel, "success rate (%), 95 % bootstrap band")
+    save_figure(fig, out)
 
 
 def markdown(rows: list[dict], threshold: float) -> str:

@@ -126,12 +126,22 @@ def draw(curves, ylabel: str, xlabel: str, scale: float, path: Path, smooth: int
             lo = [max(0.0, m - s) for m, s in zip(mean, std)]
             hi = [min(100.0, m + s) for m, s in zip(mean, std)]
             ax.fill_between(xs, lo, hi, color=line.get_color(), alpha=0.15, linewidth=0)
-        ax.set_title(task)
-        ax.set_ylim(-3, 103)  # both figures plot percentages: one scale for every panel
-        ax.set_xlabel(xlabel)
-        ax.set_ylabel(ylabel)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+        finish_panel(ax, task, xlabel, ylabel)
+    save_figure(fig, path)
+
+
+def finish_panel(ax, task: str, xlabel: str, ylabel: str) -> None:
+    """Title, axes, grid and legend of one task's panel (percent scale)."""
+    ax.set_title(task)
+    ax.set_ylim(-3, 103)  # every figure plots percentages: one scale for every panel
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+
+
+def save_figure(fig, path: Path) -> None:
+    """``<path>.png`` and ``<path>.pdf``."""
     fig.tight_layout()
     for suffix in (".png", ".pdf"):
         fig.savefig(path.with_name(path.name + suffix), dpi=130)

@@ -167,6 +167,8 @@ def convert(path: str | Path) -> Path:
     read back with :func:`load_checkpoint` before this returns.
     """
     path = Path(path)
+    # Full unpickling on purpose: converting a trusted file of objects is this function's job;
+    # no loader calls it (they all read with weights_only=True).
     data = torch.load(path, map_location="cpu", weights_only=False)
     if isinstance(data, Mapping) and data.get("format") == FORMAT:
         payload, meta = data["payload"], data["meta"]
