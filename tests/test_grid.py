@@ -111,3 +111,23 @@ def test_a_stopped_grid_cell_continues_from_its_checkpoint(tmp_path):
     assert [int(r["step"]) for r in rows(cell / "aggregate.csv")] == list(range(100, 601, 100))
     seeds = rows(tmp_path / "results/fig5_1/plate-slide/bd_coach" / f"{cell.name}_seeds.csv")
     assert len(seeds) == 2 * 6
+
+
+def test_where_results_are_written_is_not_part_of_a_cell():
+    from omegaconf import OmegaConf
+
+    from torchrl_coach.grid import _differences, experiment_settings
+
+    base = {"error_magnitude": 0.1, "logger": {"kind": "csv", "group": None}, "progress": True}
+    other = {"error_magnitude": 0.1, "logger": {"kind": "wandb", "group": "g"}, "progress": False}
+    assert (
+        _differences(
+            experiment_settings(OmegaConf.create(base)),
+            experiment_settings(OmegaConf.create(other)),
+        )
+        == []
+    )
+    changed = dict(other, error_magnitude=1.0)
+    assert _differences(
+        experiment_settings(OmegaConf.create(base)), experiment_settings(OmegaConf.create(changed))
+    ) == ["error_magnitude: 0.1 there, 1.0 now"]

@@ -44,9 +44,11 @@ from torchrl_coach.tracking import read_scalars
 log = logging.getLogger(__name__)
 
 #: Settings that may differ between the runs of one cell (how it is run, not what is run).
-#: (``best`` only routes fig5_3's e and K, which are compared themselves.)
+#: (``best`` only routes fig5_3's e and K, which are compared themselves; ``logger`` and
+#: ``video`` say where results are written and shown, which changes no tensor of the training.)
 NOT_THE_EXPERIMENT = (
     "progress", "resume", "num_threads", "batched_env", "checkpoint", "grid", "best",
+    "logger", "video",
 )  # fmt: skip
 #: Evaluation columns of ``<cell>_seeds.csv``.
 SEED_COLUMNS = (
