@@ -98,7 +98,7 @@ def test_wandb_offline_run(tmp_path):
         ("teacher.tau=-1", "teacher.tau"),
         ("observation=pixels", "observation"),
         ("overlap=sometimes", "overlap='sometimes'"),
-        ("overlap=true num_seeds=2", "overlap=true steps one run's env"),
+        ("overlap=true num_seeds=2 batched_env=parallel", "overlap=true steps the envs in one"),
     ],
 )
 def test_bad_config_fails_before_training(tmp_path, override, message):

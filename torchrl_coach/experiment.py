@@ -111,10 +111,10 @@ def config_problems(cfg: DictConfig, *, min_eval_interval: int = 1) -> list[str]
         _checked(problems, settings.tau, teacher.tau, "teacher.tau")
         _checked(problems, settings.epsilon, teacher.epsilon, "teacher.epsilon")
         _checked(problems, check_oracle_action, teacher.get("oracle_action", "raw"))
-    if cfg.get("overlap", False) is True and cfg.get("num_seeds", 1) != 1:
+    if cfg.get("overlap", False) is True and cfg.get("batched_env", "serial") == "parallel":
         problems.append(
-            "overlap=true steps one run's env in a second process; with num_seeds > 1 the "
-            "runs are stepped together in one process (set overlap=false)."
+            "overlap=true steps the envs in one second process; batched_env=parallel steps "
+            "each in a process of its own (choose one)."
         )
     _checked(problems, settings.choice, cfg.logger.backend, "logger", LOGGERS)
     problems += logger_problems(cfg)

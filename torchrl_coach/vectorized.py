@@ -76,6 +76,7 @@ from torchrl_coach.models import make_human_model, make_policy
 from torchrl_coach.teacher_transform import TeacherTransform, has_feedback
 from torchrl_coach.tracking import finish, log_metrics, make_loggers
 from torchrl_coach.updater import check_keys, check_method, check_update_settings, plan_step
+from torchrl_coach.vectorized_steps import VectorizedSteps
 
 # Element-wise activations: applying them to a stacked tensor is applying them per run.
 _ELEMENTWISE = (
@@ -568,6 +569,8 @@ class VectorizedRun:
     teacher: Any
     updater: VectorizedCoachUpdater
     meta: dict[str, Any]
+    #: makes another copy of ``env``'s base env (the N seeded envs); picklable
+    env_factory: partial | None = None
 
     def close(self) -> None:
         """Closes the envs, keeping this process' torch thread count.
@@ -577,7 +580,8 @@ class VectorizedRun:
         threads on batch-20 products run several times slower than one.
         """
         threads = torch.get_num_threads()
-        self.env.close()
+        # a batched env starts lazily: with overlap=true this one never started
+        self.env.close(raise_if_closed=False)
         torch.set_num_threads(threads)
 
 
@@ -600,7 +604,8 @@ def build_vectorized_run(cfg: DictConfig) -> VectorizedRun:
     method = check_method(cfg.method.name)
     make = [partial(make_env, cfg.env.name, seed=s, **env_kwargs(cfg)) for s in seeds]
     batched = ParallelEnv if cfg.get("batched_env", "serial") == "parallel" else SerialEnv
-    base = batched(len(seeds), make)  # batched_env is checked by validate_config
+    env_factory = partial(batched, len(seeds), make)  # batched_env: checked by validate_config
+    base = env_factory()
     teacher = make_simulated_teacher(cfg, seeds)
     env = TransformedEnv(base, TeacherTransform(teacher))
     eval_envs = [make_base_env(cfg, s + EVAL_SEED_OFFSET) for s in seeds]
@@ -640,6 +645,7 @@ def build_vectorized_run(cfg: DictConfig) -> VectorizedRun:
         teacher=teacher,
         updater=updater,
         meta=run_meta(cfg, observation_dim, action_dim),
+        env_factory=env_factory,
     )
 
 
@@ -785,18 +791,10 @@ def train_vectorized(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     pbar = tqdm(
         total=total, initial=done_steps, disable=not cfg.progress, unit="step", desc=f"{n} seeds"
     )
-    td = run.env.reset()
+    steps = VectorizedSteps(run, total - done_steps, overlap=bool(cfg.get("overlap", False)))
     stop = StopRequest()  # Ctrl-C, SIGTERM: end this step, save the run there, exit
     try:
-        for step in range(done_steps + 1, total + 1):
-            # Run r's policy acts in env r; then each env steps (and, where its
-            # episode ended, resets on its own) and the teacher judges the step.
-            with timeit("vec/act"):
-                td = updater.policy(td)
-            with timeit("vec/env"):
-                data, td = run.env.step_and_maybe_reset(td)
-            with timeit("vec/update"):
-                info = updater.step(data)
+        for step, (data, info) in enumerate(steps, start=done_steps + 1):
             corrected = info["corrected"].long()
             episode_steps += 1
             episode_corrections += corrected
@@ -898,6 +896,7 @@ def train_vectorized(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     finally:
         stop.restore()
         pbar.close()
+        steps.shutdown()
         summary.close()
         aggregate.close()
         run.close()
