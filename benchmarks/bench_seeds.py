@@ -1,27 +1,37 @@
 """Wall time of N seeds trained in one process, beside the bare environment loop.
 
-    python benchmarks/bench_seeds.py                      # N = 1, 4, 16; 1000 steps per seed
-    python benchmarks/bench_seeds.py --seeds 16 --steps 500 --method d_coach --parallel
+    python benchmarks/bench_seeds.py --seeds 16 --steps 3000 --repeats 3
+    python benchmarks/bench_seeds.py --seeds 16 --method d_coach
+    python benchmarks/bench_seeds.py --seeds 16 --set teacher.alpha=0.4   # fewer corrections
 
-For each N, in one process and one after the other:
+For each repetition and each N, one after the other in this process (so that
+a change of the machine's load touches all of them alike):
 
-* ``bare``: the same batched Meta-World envs with the same teacher transform
-  (the oracle is queried at every step), stepped with random actions; no
-  network, no learning. This is the floor any training loop pays.
-* ``train``: the vectorized training loop (stacked policy acts, envs step,
-  :class:`~torchrl_coach.vectorized.VectorizedCoachUpdater` updates), no evaluation.
-* for N = 1 also ``plain``: the single-run recipe's loop (collector + ``CoachUpdater``).
+* ``bare``: the same ``SerialEnv`` of N Meta-World envs with the same teacher
+  transform (the oracle is queried at every step), stepped with random
+  actions; no network, no learning. This is the floor any training loop pays.
+* ``train``: the recipe's many-seeds steps
+  (:class:`~torchrl_coach.vectorized_steps.VectorizedSteps`: the stacked
+  policy acts, the envs step, the stacked updater updates), no evaluation.
+* ``overlap``: the same with ``overlap=true``: the envs and their oracles in
+  a worker process, the updates of the same step here (needs a free second
+  core to be faster).
+* with ``--plain`` and N = 1 also the single-run recipe's loop (collector +
+  ``CoachUpdater``).
 
-Steps start at the beginning of training, where the teacher corrects most
-steps (P_h ~ 0.9), so nearly every step makes a batch update in every seed:
-the most expensive part of a training. ``torchrl._utils.timeit`` then shows
-where the time of the largest N went.
+The teacher is the config's (the thesis': ``teacher.oracle_action=raw``,
+which corrects about 85 % of the first 3000 steps). Each phase builds its run
+afresh and is timed from its second step (the first includes the envs'
+reset and, with overlap, the worker's). Every line states the load average;
+the summary gives the median and the range over the repetitions.
+``torchrl._utils.timeit`` shows where the last ``train`` phase's time went.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import time
 import warnings
 
@@ -31,6 +41,7 @@ from torchrl._utils import timeit
 
 from torchrl_coach.experiment import build_run, make_collector
 from torchrl_coach.vectorized import build_vectorized_run
+from torchrl_coach.vectorized_steps import VectorizedSteps
 
 CONFIGS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "configs")
 
@@ -40,11 +51,17 @@ def config(*overrides: str):
         return compose("train", overrides=list(overrides))
 
 
+def load() -> str:
+    return " ".join(f"{x:.1f}" for x in os.getloadavg())
+
+
 def bare(cfg, steps: int) -> float:
     """Seconds for ``steps`` steps of the batched envs + teacher, random actions."""
     run = build_vectorized_run(cfg)
     env, spec = run.env, run.env.action_spec
     td = env.reset()
+    td["action"] = spec.rand()
+    _, td = env.step_and_maybe_reset(td)
     start = time.perf_counter()
     for _ in range(steps):
         td["action"] = spec.rand()
@@ -54,22 +71,26 @@ def bare(cfg, steps: int) -> float:
     return elapsed
 
 
-def train(cfg, steps: int) -> tuple[float, int]:
-    """Seconds for ``steps`` steps of vectorized training; and the batch updates made."""
+def train(cfg, steps: int, overlap: bool) -> tuple[float, dict[str, float]]:
+    """Seconds for ``steps`` steps of many-seeds training; and what share of the
+    seed-steps were corrected and made a batch update."""
     run = build_vectorized_run(cfg)
-    updater, env = run.updater, run.env
-    td = env.reset()
+    driver = VectorizedSteps(run, steps + 1, overlap=overlap)
+    it = iter(driver)
+    next(it)
+    timeit.reset()
     start = time.perf_counter()
-    for _ in range(steps):
-        with timeit("vec/act"):
-            td = updater.policy(td)
-        with timeit("vec/env"):
-            data, td = env.step_and_maybe_reset(td)
-        with timeit("vec/update"):
-            updater.step(data)
+    for _ in it:
+        pass
     elapsed = time.perf_counter() - start
+    driver.shutdown()
     run.close()
-    return elapsed, int(updater.counts["policy_batch"].sum())
+    counts, seed_steps = run.updater.counts, len(run.seeds) * (steps + 1)
+    shares = {
+        "corrected": float(counts["corrections"].sum()) / seed_steps,
+        "batch": float(counts["policy_batch"].sum()) / seed_steps,
+    }
+    return elapsed, shares
 
 
 def plain(cfg, steps: int) -> float:
@@ -84,61 +105,83 @@ def plain(cfg, steps: int) -> float:
     return elapsed
 
 
+def spread(values: list[float]) -> str:
+    return f"{statistics.median(values):.2f} [{min(values):.2f}-{max(values):.2f}]"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, nargs="+", default=[1, 4, 16])
-    parser.add_argument("--steps", type=int, default=1000, help="steps per seed")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[16])
+    parser.add_argument("--steps", type=int, default=3000, help="steps per seed")
+    parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--method", default="bd_coach")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (config default 1)")
-    parser.add_argument("--parallel", action="store_true", help="also time the bare ParallelEnv")
+    parser.add_argument("--no-serial", action="store_true", help="skip the one-process training")
+    parser.add_argument("--no-overlap", action="store_true", help="skip overlap=true")
+    parser.add_argument("--plain", action="store_true", help="N = 1: also the single-run loop")
+    parser.add_argument(
+        "--set", nargs="*", default=[], help="config overrides, e.g. teacher.alpha=0.4"
+    )
     args = parser.parse_args()
     warnings.filterwarnings("ignore")
-    torch.set_num_threads(args.threads)
+    cfg0 = config(*args.set)
     print(
-        f"cores: {os.cpu_count()} | torch threads: {torch.get_num_threads()} | "
-        f"method: {args.method} | steps per seed: {args.steps} | load avg: "
-        f"{' '.join(f'{x:.1f}' for x in os.getloadavg())}"
+        f"cores: {os.cpu_count()} | torch threads: {args.threads} | method: {args.method} | "
+        f"steps per seed: {args.steps} | repeats: {args.repeats} | teacher: "
+        f"oracle_action={cfg0.teacher.oracle_action} alpha={cfg0.teacher.alpha} | "
+        f"overrides: {args.set} | load avg: {load()}",
+        flush=True,
     )
-    rows = []
+    drivers = [
+        d for d, skip in (("train", args.no_serial), ("overlap", args.no_overlap)) if not skip
+    ]
+    ratios: dict[tuple[int, str], list[float]] = {}
+    per_step: dict[tuple[int, str], list[float]] = {}
+    ms = 1e3 / args.steps
+    for rep in range(args.repeats):
+        for n in args.seeds:
+            overrides = [f"method={args.method}", f"num_seeds={n}", "seed=0", *args.set]
+            # Each phase at the same thread count (closing a batched env raises it).
+            torch.set_num_threads(args.threads)
+            t_bare = bare(config(*overrides), args.steps)
+            per_step.setdefault((n, "bare"), []).append(t_bare * ms)
+            line = f"rep {rep + 1} N={n:3d}  bare {t_bare * ms:7.2f} ms/step"
+            for name in drivers:
+                torch.set_num_threads(args.threads)
+                t, shares = train(config(*overrides), args.steps, overlap=name == "overlap")
+                ratios.setdefault((n, name), []).append(t / t_bare)
+                per_step.setdefault((n, name), []).append(t * ms)
+                line += f"  {name} {t * ms:7.2f} ms/step ({t / t_bare:4.2f}x)"
+            if args.plain and n == 1:
+                torch.set_num_threads(args.threads)
+                t_plain = plain(config(*overrides[:1], "seed=0", *args.set), args.steps)
+                line += f"  plain single run {t_plain * ms:7.2f} ms/step ({t_plain / t_bare:4.2f}x)"
+            if drivers:
+                line += (
+                    f"  corrected {shares['corrected']:.0%}, batch updates {shares['batch']:.0%}"
+                    " of seed-steps"
+                )
+            print(line + f"  | load avg {load()}", flush=True)
+    if drivers:
+        print(
+            f"\nwhere the last {drivers[-1]} phase's time went in this process "
+            f"(N={args.seeds[-1]}, ms per call / total s):"
+        )
+        totals, per_call = timeit.todict(percall=False), timeit.todict(percall=True)
+        for name in sorted(totals):
+            print(f"  {name:28s} {per_call[name] * 1e3:8.3f} ms/call  {totals[name]:8.2f} s")
+    print(f"\nmedian [min-max] over {args.repeats} repetitions; load avg now {load()}")
+    print(
+        "| N | bare (ms/step) | "
+        + " | ".join(f"{d} (ms/step) | {d} / bare" for d in drivers)
+        + " |"
+    )
+    print("|---|---|" + "---|---|" * len(drivers))
     for n in args.seeds:
-        # Each phase at the same thread count (closing a batched env raises it).
-        torch.set_num_threads(args.threads)
-        overrides = [f"method={args.method}", f"num_seeds={n}", "seed=0"]
-        t_bare = bare(config(*overrides), args.steps)
-        t_par = (
-            bare(config(*overrides, "batched_env=parallel"), args.steps) if args.parallel else None
-        )
-        timeit.reset()
-        t_train, updates = train(config(*overrides), args.steps)
-        t_plain = plain(config(*overrides[:1], "seed=0"), args.steps) if n == 1 else None
-        rows.append((n, t_bare, t_par, t_train, t_plain, updates))
-        ms = 1e3 / args.steps
-        print(
-            f"N={n:3d}  bare {t_bare * ms:7.2f} ms/step"
-            + (f"  bare-parallel {t_par * ms:7.2f}" if t_par is not None else "")
-            + f"  train {t_train * ms:7.2f} ms/step  train/bare {t_train / t_bare:5.2f}"
-            + f"  per seed-step {t_train * ms / n:6.2f} ms"
-            + (f"  plain single run {t_plain * ms:7.2f} ms/step" if t_plain is not None else "")
-            + f"  batch updates {updates / (n * args.steps):.0%} of seed-steps",
-            flush=True,
-        )
-    print(
-        f"\nwhere the time went (N={args.seeds[-1]}, ms per call / total s over {args.steps} steps):"
-    )
-    totals, per_call = timeit.todict(percall=False), timeit.todict(percall=True)
-    for name in sorted(totals):
-        print(f"  {name:28s} {per_call[name] * 1e3:8.3f} ms/call  {totals[name]:8.2f} s")
-    plain_ms = next((r[4] for r in rows if r[4] is not None), None)
-    print(
-        "\n| N | bare loop (ms/step) | training (ms/step) | training / bare | N plain runs / vectorized |"
-    )
-    print("|---|---|---|---|---|")
-    for n, t_bare, _, t_train, _, _ in rows:
-        speedup = f"{n * plain_ms / t_train:.1f}x" if plain_ms is not None else "-"
-        print(
-            f"| {n} | {t_bare * 1e3 / args.steps:.2f} | {t_train * 1e3 / args.steps:.2f} | "
-            f"{t_train / t_bare:.2f} | {speedup} |"
-        )
+        cells = [spread(per_step[(n, "bare")])]
+        for d in drivers:
+            cells += [spread(per_step[(n, d)]), spread(ratios[(n, d)])]
+        print(f"| {n} | " + " | ".join(cells) + " |")
 
 
 if __name__ == "__main__":

@@ -78,8 +78,15 @@ class MaskedAdam:
         """Adam steps taken by each run, shape ``(R,)``."""
         return self._steps[0].clone()
 
-    def step(self, runs: torch.Tensor | Sequence[int], grads: Sequence[torch.Tensor]) -> None:
-        """One Adam step for ``runs`` (run indices) with ``grads[j]`` shaped ``(len(runs), ...)``.
+    def step(
+        self,
+        runs: torch.Tensor | Sequence[int],
+        grads: Sequence[torch.Tensor],
+        *,
+        stacked: bool = False,
+    ) -> None:
+        """One Adam step for ``runs`` (run indices) with ``grads[j]`` shaped ``(len(runs), ...)``,
+        or, with ``stacked=True``, ``(R, ...)`` (every run's; only those of ``runs`` are read).
 
         Runs not listed are not touched: parameters, moments and step counts
         keep their exact bits.
@@ -99,7 +106,7 @@ class MaskedAdam:
                 exp_avgs.append(mv[j][r])
                 exp_avg_sqs.append(vv[j][r])
                 steps.append(sv[j][r])
-                flat_grads.append(g_runs[pos])
+                flat_grads.append(g_runs[r if stacked else pos])
         # What torch.optim.adam._fused_adam does, with the step counts of all
         # the chosen runs advanced in one indexed op rather than torch's
         # _foreach_add_ over one 0-d view per (parameter, run).

@@ -432,7 +432,7 @@ class VectorizedCoachUpdater:
         }
         if len(single):
             with timeit("vec/single_update"):
-                self._single_update(single, {k: v[single] for k, v in correction.items()})
+                self._single_update(single, correction)
         if len(before):
             with timeit("vec/batch_update"):
                 self._batch_update(before)
@@ -457,53 +457,86 @@ class VectorizedCoachUpdater:
         self._loss_sums[name].index_add_(0, runs, loss.detach())
         self._loss_counts[name].index_add_(0, runs, torch.ones_like(runs))
 
+    def _dense(self, runs: torch.Tensor) -> bool:
+        """Whether an update of ``runs`` computes every run, the others on padding.
+
+        Gathering the updating runs' parameters (``index_select``) copies them,
+        which for the (512, 512) human models costs about as much as a forward
+        pass; where at least half the runs update, computing the others on zero
+        inputs and discarding their gradients is cheaper. Each run's arithmetic
+        is the same either way (a batched product computes each run's matrix on
+        its own), and only the runs in ``runs`` are stepped.
+        """
+        return 2 * len(runs) >= self.num_runs
+
+    def _pad(self, runs: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
+        """``values`` of ``runs`` at their rows of an ``(R, ...)`` tensor, zeros elsewhere."""
+        if len(runs) == self.num_runs:
+            return values
+        return values.new_zeros((self.num_runs, *values.shape[1:])).index_copy_(0, runs, values)
+
     def _optimize(
-        self, name: str, runs: torch.Tensor, inputs: Sequence[torch.Tensor], loss_of: Callable
+        self,
+        name: str,
+        runs: torch.Tensor,
+        inputs: Sequence[torch.Tensor],
+        loss_of: Callable,
+        dense: bool = False,
     ) -> None:
         """One Adam step for ``runs`` on ``loss_of(net(inputs))`` (one loss per run), of the
-        human models for ``"loss_human_model"``, else of the policies."""
+        human models for ``"loss_human_model"``, else of the policies. ``dense``: the
+        inputs hold every run's rows (see :meth:`_dense`), else those of ``runs``."""
         net, optimizer = (
             (self.human_model_net, self.human_model_optimizer)
             if name == "loss_human_model"
             else (self.policy_net, self.policy_optimizer)
         )
-        leaves = net.leaves(runs)
+        leaves = net.leaves(None if dense else runs)
         loss = loss_of(net(leaves, *inputs))
         # Runs do not share parameters: the gradient of the sum is each run's own.
         grads = torch.autograd.grad(loss.sum(), leaves)
-        optimizer.step(runs, grads)
+        optimizer.step(runs, grads, stacked=dense)
+        if dense and len(runs) != self.num_runs:
+            loss = loss.index_select(0, runs)
         self._record(name, runs, loss)
 
     def _corrective_loss(self, action: torch.Tensor, feedback: torch.Tensor) -> Callable:
         """The policy's loss onto ``clip(a + e h)``, per run."""
         return partial(corrective_policy_loss, action=action, feedback=feedback, **self._bounds)
 
-    def _single_update(self, runs: torch.Tensor, correction: Mapping[str, torch.Tensor]) -> None:
-        action, feedback = (correction[k].unsqueeze(-2) for k in ("action", "feedback"))
-        obs = correction["observation"].unsqueeze(-2)
-        self._optimize("loss_single_update", runs, [obs], self._corrective_loss(action, feedback))
+    def _single_update(self, runs: torch.Tensor, step: Mapping[str, torch.Tensor]) -> None:
+        """The single update of ``runs`` on their rows of ``step`` (every run's ``s, a, h``)."""
+        dense = self._dense(runs)  # dense: the other runs' rows are the padding
+        obs, action, feedback = (
+            (step[k] if dense else step[k][runs]).unsqueeze(-2) for k in CORRECTION_KEYS
+        )
+        loss_of = self._corrective_loss(action, feedback)
+        self._optimize("loss_single_update", runs, [obs], loss_of, dense)
         self.counts["single"][runs] += 1
 
     def _batch_update(self, runs: torch.Tensor) -> None:
         with timeit("vec/sample"):
             batch = self.buffer.sample(runs)
-        obs, action, feedback = (batch[k] for k in CORRECTION_KEYS)
+        dense = self._dense(runs)
+        obs, action, feedback = (
+            self._pad(runs, batch[k]) if dense else batch[k] for k in CORRECTION_KEYS
+        )
         if self.human_model_net is None:  # D-COACH: regress onto the stored clip(a + e h)
             loss_of = self._corrective_loss(action, feedback)
-            self._optimize("loss_batch_update", runs, [obs], loss_of)
+            self._optimize("loss_batch_update", runs, [obs], loss_of, dense)
             self.counts["policy_batch"][runs] += 1
             return
         with timeit("vec/human_model_update"):
             loss_of = partial(human_model_loss, feedback=feedback, run_dims=1)
-            self._optimize("loss_human_model", runs, [obs, action], loss_of)
+            self._optimize("loss_human_model", runs, [obs, action], loss_of, dense)
         self.counts["human_model"][runs] += 1
         # The same replayed states, labelled by the freshly updated human models.
         net = self.human_model_net
-        params = [p if len(runs) == self.num_runs else p.index_select(0, runs) for p in net.params]
+        params = net.params if dense else [p.index_select(0, runs) for p in net.params]
         human_model = partial(net, params, obs)
         with timeit("vec/policy_batch_update"):
             loss_of = partial(policy_loss_from_human_model, human_model=human_model, **self._bounds)
-            self._optimize("loss_batch_update", runs, [obs], loss_of)
+            self._optimize("loss_batch_update", runs, [obs], loss_of, dense)
         self.counts["policy_batch"][runs] += 1
 
     # --- reporting and checkpoints -------------------------------------------------------
