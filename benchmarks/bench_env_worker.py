@@ -3,7 +3,7 @@
 In one run, on plate-slide with a fixed action, milliseconds per step of:
 
 1. the env itself (``step_and_maybe_reset`` in this process);
-2. :class:`~torchrl_coach.overlap.EnvWorker`: send the action, wait for the step;
+2. :class:`~torchrl_coach.envs.env_worker.EnvWorker`: send the action, wait for the step;
 3. TorchRL's ``AsyncEnvPool`` with one env (multiprocessing backend,
    shared-memory exchange): ``async_step_and_maybe_reset_send`` then ``_recv``.
 
@@ -23,7 +23,7 @@ import torch
 from torchrl.envs import AsyncEnvPool
 
 from torchrl_coach.envs import make_env
-from torchrl_coach.overlap import EnvWorker
+from torchrl_coach.envs.env_worker import EnvWorker
 
 
 def per_step(step, steps: int) -> float:

@@ -9,7 +9,7 @@ For each N, in one process and one after the other:
   (the oracle is queried at every step), stepped with random actions; no
   network, no learning. This is the floor any training loop pays.
 * ``train``: the vectorized training loop (stacked policy acts, envs step,
-  :class:`~torchrl_coach.vectorized.VectorizedCoachUpdater` updates), no evaluation.
+  :class:`~torchrl_coach.trainers.vectorized.VectorizedCoachUpdater` updates), no evaluation.
 * for N = 1 also ``plain``: the single-run recipe's loop (collector + ``CoachUpdater``).
 
 Steps start at the beginning of training, where the teacher corrects most
@@ -29,8 +29,8 @@ import torch
 from hydra import compose, initialize_config_dir
 from torchrl._utils import timeit
 
-from torchrl_coach.experiment import build_run, make_collector
-from torchrl_coach.vectorized import build_vectorized_run
+from torchrl_coach.runs.experiment import build_run, make_collector
+from torchrl_coach.trainers.vectorized import build_vectorized_run
 
 CONFIGS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "configs")
 

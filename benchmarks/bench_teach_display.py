@@ -6,12 +6,12 @@
 
 Each backend runs in a process of its own (MuJoCo reads ``MUJOCO_GL`` at import):
 KUKA push-box steps with random actions, and every step is rendered, drawn into
-the teaching window (:class:`~torchrl_coach.teaching_display.TeachingWindow`,
+the teaching window (:class:`~torchrl_coach.teaching.display.TeachingWindow`,
 ``scale`` bringing small renders up to 480 x 640) and flipped, as in a session.
 Every few frames the window's pixels are read back from the X server and
 compared with the render: ``shown`` counts the reads that held the frame just
 drawn (a frozen window shows 0). ``full`` and ``fast`` are the ``view.quality``
-settings (:func:`~torchrl_coach.teaching_display.apply_render_quality`). Reported: median and p90 render time, draw
+settings (:func:`~torchrl_coach.teaching.display.apply_render_quality`). Reported: median and p90 render time, draw
 time (blit, scale, HUD text, flip), and the share of a 50 ms KUKA frame they take;
 ``cpu ms`` is the process's CPU time per render (all its threads: Mesa's llvmpipe
 renders on several), which a loaded machine inflates less than the wall time.
@@ -40,8 +40,8 @@ def worker(backend: str, size: tuple[int, int], quality: str, frames: int) -> di
 
     from torchrl_coach.envs.kuka import make_kuka_env
     from torchrl_coach.gl_backend import active_backend
-    from torchrl_coach.teaching_display import TeachingWindow, apply_render_quality
-    from torchrl_coach.x11 import grab_window
+    from torchrl_coach.teaching.display import TeachingWindow, apply_render_quality
+    from torchrl_coach.teaching.x11 import grab_window
 
     h, w = size
     env = make_kuka_env("kuka-push-box", seed=0, render_mode="rgb_array", render_size=size)
@@ -101,7 +101,7 @@ def main() -> None:
         print("RESULT " + json.dumps(result))
         return
 
-    from torchrl_coach.x11 import start_xvfb
+    from torchrl_coach.teaching.x11 import start_xvfb
 
     # SIGTERM ends the run through the finally below, which stops the X server it started.
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(1))

@@ -7,7 +7,7 @@ In one run, on the same task and seed, for the feedback-heavy first steps:
 2. the full BD-COACH training loop of ``recipes/train.py`` (collector, teacher
    transform, corrections buffer, single and batch updates), and (2o) the same
    with ``overlap=true``: the env steps in a child process while the updates
-   of the step run (``torchrl_coach/overlap.py``);
+   of the step run (``torchrl_coach/envs/env_worker.py``);
 3. the same with D-COACH, (3) and (3o);
 4. for reference, Algorithm 4 written as a plain PyTorch loop with care and
    without TorchRL: Meta-World's env, the oracle teacher, the same networks and
@@ -39,7 +39,7 @@ from torchrl._utils import timeit
 
 from torchrl_coach.envs.metaworld import METAWORLD_TASKS
 from torchrl_coach.envs.oracle_action import ORACLE_ACTIONS, shape_oracle_action
-from torchrl_coach.experiment import TrainingSteps, build_run
+from torchrl_coach.runs.experiment import TrainingSteps, build_run
 
 CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")
 
@@ -72,7 +72,7 @@ def plain_loop(task: str, seed: int, steps: int, oracle_action: str = "raw") -> 
     import math
 
     from torchrl_coach.envs.metaworld import observation_from_state
-    from torchrl_coach.models import make_human_model, make_policy
+    from torchrl_coach.modules.models import make_human_model, make_policy
 
     env, oracle = raw_metaworld(task, seed)
     torch.manual_seed(seed)

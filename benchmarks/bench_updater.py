@@ -5,7 +5,7 @@ then replays them, in alternating chunks, through two updaters built alike:
 
 * hot path (``CoachUpdater(fast_path=True)``, what the recipes run): the
   networks called on tensors, Adam's step by
-  :class:`~torchrl_coach.adam_step.FusedAdamStep`, corrections written by the
+  :class:`~torchrl_coach.trainers.adam_step.FusedAdamStep`, corrections written by the
   buffer's writer and mini-batches drawn by its sampler;
 * general path (``fast_path=False``): every update through the loss modules'
   tensordict ``forward``, ``torch.optim.Adam.step``, ``buffer.add`` and
@@ -32,10 +32,10 @@ from pathlib import Path
 import torch
 from hydra import compose, initialize_config_dir
 
-from torchrl_coach.adam_step import FusedAdamStep
-from torchrl_coach.experiment import Run, TrainingSteps, build_run
-from torchrl_coach.models import make_human_model, make_policy
-from torchrl_coach.updater import CoachUpdater
+from torchrl_coach.modules.models import make_human_model, make_policy
+from torchrl_coach.runs.experiment import Run, TrainingSteps, build_run
+from torchrl_coach.trainers.adam_step import FusedAdamStep
+from torchrl_coach.trainers.updater import CoachUpdater
 
 CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")
 

@@ -32,7 +32,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 from plot import LABEL, STYLE, finish_panel, save_figure, selected_runs  # noqa: E402
 
-from torchrl_coach.results import Group, find_runs, group_of, run_config, scalars  # noqa: E402
+from torchrl_coach.runs.results import Group, find_runs, group_of, run_config, scalars  # noqa: E402
 
 EFFORT_LEVELS = (500, 1000, 2000, 3000, 5000, 7500, 10000, 15000, 20000, 30000, 50000, 75000)
 

@@ -18,9 +18,9 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from torchrl_coach.cli import report_errors
-from torchrl_coach.experiment import EVAL_SEED_OFFSET, evaluate, load_policy, make_base_env
-from torchrl_coach.tracking import finish, log_metrics, logger_problems, make_wandb_logger
+from torchrl_coach.runs.cli import report_errors
+from torchrl_coach.runs.experiment import EVAL_SEED_OFFSET, evaluate, load_policy, make_base_env
+from torchrl_coach.runs.tracking import finish, log_metrics, logger_problems, make_wandb_logger
 
 WANDB_DEFAULTS = Path(__file__).resolve().parents[1] / "configs" / "logger" / "wandb.yaml"
 

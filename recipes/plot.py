@@ -39,8 +39,8 @@ matplotlib.use("Agg")  # files only: no display needed
 import matplotlib.pyplot as plt  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
-from torchrl_coach.cli import report_errors  # noqa: E402
-from torchrl_coach.results import (  # noqa: E402
+from torchrl_coach.runs.cli import report_errors  # noqa: E402
+from torchrl_coach.runs.results import (  # noqa: E402
     Run,
     aggregate,
     find_runs,
@@ -49,8 +49,8 @@ from torchrl_coach.results import (  # noqa: E402
     write_csv,
     write_final,
 )
-from torchrl_coach.tracking import LOG_SUBDIR  # noqa: E402
-from torchrl_coach.wandb_runs import find_wandb_runs, read_wandb_csv  # noqa: E402
+from torchrl_coach.runs.tracking import LOG_SUBDIR  # noqa: E402
+from torchrl_coach.runs.wandb_runs import find_wandb_runs, read_wandb_csv  # noqa: E402
 
 STYLE = {"bd_coach": "-", "d_coach": ":", "coach": "-.", "dagger": "--"}
 LABEL = {"bd_coach": "BD-COACH", "d_coach": "D-COACH", "coach": "COACH", "dagger": "DAgger"}

@@ -25,11 +25,11 @@ import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from torchrl_coach.checkpoint import load_checkpoint
-from torchrl_coach.cli import report_errors
-from torchrl_coach.experiment import save_models
-from torchrl_coach.teaching import BUFFER_DIR, build_session, validate_teach_config
-from torchrl_coach.tracking import finish, log_corrections, make_loggers
+from torchrl_coach.runs.checkpoint import load_checkpoint
+from torchrl_coach.runs.cli import report_errors
+from torchrl_coach.runs.experiment import save_models
+from torchrl_coach.runs.tracking import finish, log_corrections, make_loggers
+from torchrl_coach.teaching.session import BUFFER_DIR, build_session, validate_teach_config
 
 
 def saved_buffer(session) -> Path | None:

@@ -23,8 +23,8 @@ from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
-from torchrl_coach.cli import report_errors
-from torchrl_coach.experiment import (
+from torchrl_coach.runs.cli import report_errors
+from torchrl_coach.runs.experiment import (
     TrainingSteps,
     build_run,
     evaluate,
@@ -33,11 +33,11 @@ from torchrl_coach.experiment import (
     save_run_state,
     validate_config,
 )
-from torchrl_coach.grid import grid_cell
-from torchrl_coach.interrupt import StopRequest
-from torchrl_coach.teachers import SimulatedTeacher
-from torchrl_coach.tracking import finish, log_metrics, make_loggers
-from torchrl_coach.video import check_video_config, make_eval_video
+from torchrl_coach.runs.grid import grid_cell
+from torchrl_coach.runs.interrupt import StopRequest
+from torchrl_coach.runs.tracking import finish, log_metrics, make_loggers
+from torchrl_coach.runs.video import check_video_config, make_eval_video
+from torchrl_coach.teachers.simulated import SimulatedTeacher
 
 RESUMABLE_OVERRIDES = ("total_steps", "progress", "eval_interval", "checkpoint")
 log = logging.getLogger(__name__)
@@ -67,7 +67,7 @@ def resumed_config(cfg: DictConfig) -> DictConfig:
 def main(cfg: DictConfig) -> dict:
     hydra_cfg = HydraConfig.get()
     cell = grid_cell(cfg, hydra_cfg.runtime.output_dir, multirun=hydra_cfg.mode == RunMode.MULTIRUN)
-    if cell is not None:  # a cell of a resumable grid (torchrl_coach/grid.py)
+    if cell is not None:  # a cell of a resumable grid (torchrl_coach/runs/grid.py)
         if cell.published() or cell.finished():
             log.info("grid cell %s: already done, skipped", cell.name)
             return {"skipped": cell.name}
@@ -80,11 +80,11 @@ def main(cfg: DictConfig) -> dict:
     torch.set_num_threads(int(cfg.num_threads))
     run_dir = Path(cfg.resume) if cfg.resume else Path(HydraConfig.get().runtime.output_dir)
     if cfg.num_seeds > 1:  # many seeds in one process, updated together
-        from torchrl_coach.vectorized import train_vectorized
+        from torchrl_coach.trainers.vectorized import train_vectorized
 
         return train_vectorized(cfg, run_dir)
     if cfg.method.name == "dagger":  # Algorithm 1: its own loop (an expert, no teacher)
-        from torchrl_coach.dagger_training import train_dagger
+        from torchrl_coach.runs.dagger_training import train_dagger
 
         return train_dagger(cfg, run_dir)
     run = build_run(cfg)

@@ -5,7 +5,7 @@ import copy
 import pytest
 import torch
 
-from torchrl_coach.adam_step import FusedAdamStep
+from torchrl_coach.trainers.adam_step import FusedAdamStep
 
 
 def _net():

@@ -12,20 +12,20 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
-from torchrl_coach.checkpoint import (
+from torchrl_coach.runs.checkpoint import (
     FORMAT,
     CheckpointError,
     load_checkpoint,
     save_checkpoint,
 )
-from torchrl_coach.experiment import (
+from torchrl_coach.runs.experiment import (
     build_run,
     load_policy,
     restore_run_state,
     save_models,
     save_run_state,
 )
-from torchrl_coach.vectorized import build_vectorized_run, restore_vectorized_state
+from torchrl_coach.trainers.vectorized import build_vectorized_run, restore_vectorized_state
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -119,10 +119,10 @@ def test_a_file_with_other_objects_is_refused_then_converted(tmp_path):
     meta = {"task": "plate-slide", "action_dim": np.int64(4)}
     payload = {"counters": {"step": np.int64(30)}, "returns": np.arange(3.0)}
     torch.save({"format": FORMAT, "meta": meta, "payload": payload}, path)
-    with pytest.raises(CheckpointError, match="python -m torchrl_coach.checkpoint convert"):
+    with pytest.raises(CheckpointError, match="python -m torchrl_coach.runs.checkpoint convert"):
         load_checkpoint(path)
     proc = subprocess.run(
-        [sys.executable, "-m", "torchrl_coach.checkpoint", "convert", str(path)],
+        [sys.executable, "-m", "torchrl_coach.runs.checkpoint", "convert", str(path)],
         capture_output=True,
         text=True,
         timeout=120,
@@ -134,7 +134,13 @@ def test_a_file_with_other_objects_is_refused_then_converted(tmp_path):
     # a file that is no checkpoint of this library is not converted
     torch.save({"something": 1}, tmp_path / "other.pt")
     proc = subprocess.run(
-        [sys.executable, "-m", "torchrl_coach.checkpoint", "convert", str(tmp_path / "other.pt")],
+        [
+            sys.executable,
+            "-m",
+            "torchrl_coach.runs.checkpoint",
+            "convert",
+            str(tmp_path / "other.pt"),
+        ],
         capture_output=True,
         text=True,
         timeout=120,

@@ -5,7 +5,7 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_coach import CoachUpdater, make_correction_buffer, make_policy
-from torchrl_coach.updater import plan_step
+from torchrl_coach.trainers.updater import plan_step
 
 H = torch.tensor([1.0, 0.0, -1.0])
 ZERO = torch.zeros(3)

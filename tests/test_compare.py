@@ -72,4 +72,7 @@ def test_compare_against_effort(tmp_path):
     # seed a reaches 0.9 at step 3000 (1800 labels), seed b at 2000 (1200 labels)
     assert float(summary["dagger"]["effort_to_threshold_mean"]) == 1500.0
     assert summary["coach"]["seeds_reaching_threshold"] == "0"
-    assert "| plate-slide | DAgger | T=5000, p=0.5 decay, relative, raw oracle | 2 | 3000 |" in proc.stdout
+    assert (
+        "| plate-slide | DAgger | T=5000, p=0.5 decay, relative, raw oracle | 2 | 3000 |"
+        in proc.stdout
+    )

@@ -10,7 +10,8 @@ from torchrl.envs import EnvBase, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
 from torchrl_coach import make_policy
-from torchrl_coach.dagger import (
+from torchrl_coach.teachers.simulated import Oracle
+from torchrl_coach.trainers.dagger import (
     EXPERT_ACTED_KEY,
     EXPERT_ACTION_KEY,
     BestOnValidation,
@@ -22,7 +23,6 @@ from torchrl_coach.dagger import (
     make_aggregate_dataset,
     run_dagger,
 )
-from torchrl_coach.teachers import Oracle
 
 
 class CounterEnv(EnvBase):

@@ -6,16 +6,16 @@ import importlib
 import pytest
 
 MODULES = [
-    "torchrl_coach._loss_base",
-    "torchrl_coach.adam_step",
-    "torchrl_coach.buffer",
-    "torchrl_coach.corrective_loss",
-    "torchrl_coach.human_model_loss",
-    "torchrl_coach.masked_adam",
-    "torchrl_coach.teacher_transform",
-    "torchrl_coach.teachers",
-    "torchrl_coach.updater",
-    "torchrl_coach.vectorized",
+    "torchrl_coach.objectives.common",
+    "torchrl_coach.trainers.adam_step",
+    "torchrl_coach.data.buffer",
+    "torchrl_coach.objectives.corrective",
+    "torchrl_coach.objectives.human_model",
+    "torchrl_coach.trainers.masked_adam",
+    "torchrl_coach.envs.transforms.teacher",
+    "torchrl_coach.teachers.simulated",
+    "torchrl_coach.trainers.updater",
+    "torchrl_coach.trainers.vectorized",
 ]
 
 

@@ -11,7 +11,7 @@ import pytest
 
 from torchrl_coach import gl_backend
 from torchrl_coach.gl_backend import default_backend, display_problems
-from torchrl_coach.teaching_display import FRAMEBUFFER_HINT, disable_framebuffer_acceleration
+from torchrl_coach.teaching.display import FRAMEBUFFER_HINT, disable_framebuffer_acceleration
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -64,7 +64,7 @@ def test_combinations_that_cannot_work_are_named_with_the_fix() -> None:
 def test_teach_config_refuses_a_window_without_display(monkeypatch) -> None:
     from hydra import compose, initialize_config_dir
 
-    from torchrl_coach.teaching import validate_teach_config
+    from torchrl_coach.teaching.session import validate_teach_config
 
     with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
         cfg = compose("teach", overrides=["view.scale=0"])

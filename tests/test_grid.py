@@ -116,7 +116,7 @@ def test_a_stopped_grid_cell_continues_from_its_checkpoint(tmp_path):
 def test_where_results_are_written_is_not_part_of_a_cell():
     from omegaconf import OmegaConf
 
-    from torchrl_coach.grid import _differences, experiment_settings
+    from torchrl_coach.runs.grid import _differences, experiment_settings
 
     base = {"error_magnitude": 0.1, "logger": {"kind": "csv", "group": None}, "progress": True}
     other = {"error_magnitude": 0.1, "logger": {"kind": "wandb", "group": "g"}, "progress": False}

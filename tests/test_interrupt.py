@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from torchrl_coach.checkpoint import load_checkpoint
+from torchrl_coach.runs.checkpoint import load_checkpoint
 
 ROOT = Path(__file__).resolve().parents[1]
 # Short episodes (their logs show that training is under way) and no evaluation before

@@ -15,7 +15,7 @@ from torchrl_coach import (
     make_policy,
 )
 from torchrl_coach.envs import make_env, make_oracle
-from torchrl_coach.updater import FastPath
+from torchrl_coach.trainers.updater import FastPath
 
 STEPS = 60
 DEFAULT = {"observation": "observation", "action": "action", "feedback": "feedback"}

@@ -38,7 +38,7 @@ from torchrl_coach.envs.kuka.model import (
     build_mjcf,
     dh_forward_kinematics,
 )
-from torchrl_coach.teachers import SimulatedTeacher
+from torchrl_coach.teachers.simulated import SimulatedTeacher
 
 TASKS = ("kuka-push-box", "kuka-park-box")
 S = STATE_INDEX

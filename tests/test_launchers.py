@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 from hydra import compose, initialize_config_dir
 
-from torchrl_coach.tracking import read_scalars
+from torchrl_coach.runs.tracking import read_scalars
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = [

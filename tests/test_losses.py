@@ -5,7 +5,7 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 
 from torchrl_coach import CorrectivePolicyLoss, HumanModelLoss, corrective_target
-from torchrl_coach.corrective_loss import corrective_policy_loss
+from torchrl_coach.objectives.corrective import corrective_policy_loss
 
 
 class Constant(nn.Module):

@@ -16,8 +16,8 @@ from tensordict import TensorDict
 
 from torchrl_coach.envs import make_env, make_oracle
 from torchrl_coach.envs.oracle_action import ORACLE_ACTIONS, shape_oracle_action
-from torchrl_coach.experiment import TrainingSteps, build_run, validate_config
-from torchrl_coach.teachers import SimulatedTeacher
+from torchrl_coach.runs.experiment import TrainingSteps, build_run, validate_config
+from torchrl_coach.teachers.simulated import SimulatedTeacher
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"

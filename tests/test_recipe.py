@@ -10,10 +10,10 @@ from pathlib import Path
 import pytest
 import torch
 
-from torchrl_coach.cli import INPUT_ERROR
 from torchrl_coach.envs import make_env
-from torchrl_coach.experiment import evaluate, load_policy
-from torchrl_coach.tracking import read_scalars
+from torchrl_coach.runs.cli import INPUT_ERROR
+from torchrl_coach.runs.experiment import evaluate, load_policy
+from torchrl_coach.runs.tracking import read_scalars
 
 ROOT = Path(__file__).resolve().parents[1]
 EVAL_COLUMNS = {
@@ -153,8 +153,8 @@ TRAIN_SETTINGS = [
 def test_each_train_setting_is_checked(override, message):
     from hydra import compose, initialize_config_dir
 
-    from torchrl_coach.experiment import validate_config
-    from torchrl_coach.video import check_video_config
+    from torchrl_coach.runs.experiment import validate_config
+    from torchrl_coach.runs.video import check_video_config
 
     with initialize_config_dir(str(ROOT / "configs"), version_base="1.3"):
         cfg = compose("train", overrides=override.split())
@@ -210,7 +210,7 @@ def test_loading_a_malformed_checkpoint_is_refused(tmp_path):
 def test_resume_continues_from_the_last_checkpoint(tmp_path):
     run_dir = tmp_path / "run"
     train(run_dir, "method=d_coach", "total_steps=600", "eval_interval=300")
-    from torchrl_coach.checkpoint import load_checkpoint
+    from torchrl_coach.runs.checkpoint import load_checkpoint
 
     payload, meta = load_checkpoint(run_dir / "checkpoint.pt")
     assert payload["counters"]["step"] == 600 and meta["method"] == "d_coach"

@@ -9,10 +9,10 @@ import torch
 from hydra import compose, initialize_config_dir
 from test_recipe import train
 
-from torchrl_coach.checkpoint import load_checkpoint
 from torchrl_coach.envs import make_env
-from torchrl_coach.experiment import evaluate, load_policy, validate_config
-from torchrl_coach.tracking import read_scalars
+from torchrl_coach.runs.checkpoint import load_checkpoint
+from torchrl_coach.runs.experiment import evaluate, load_policy, validate_config
+from torchrl_coach.runs.tracking import read_scalars
 
 
 def test_short_coach_run(tmp_path):

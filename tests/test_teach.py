@@ -23,15 +23,15 @@ import torch
 from hydra import compose, initialize_config_dir
 from tensordict import TensorDict
 
-from torchrl_coach.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from torchrl_coach.human_teachers import (
+from torchrl_coach.runs.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from torchrl_coach.teachers.human import (
     KUKA_KEYS,
     METAWORLD_KEYS,
     GamepadTeacher,
     KeyboardTeacher,
     default_gamepad_map,
 )
-from torchrl_coach.teaching import CHECKPOINT_NAME, ScriptedEvents, build_session
+from torchrl_coach.teaching.session import CHECKPOINT_NAME, ScriptedEvents, build_session
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -594,7 +594,7 @@ def test_crafted_teaching_checkpoint_and_buffer_are_refused(saved_session, tmp_p
     ],
 )
 def test_each_teach_setting_is_checked(override: str, message: str) -> None:
-    from torchrl_coach.teaching import validate_teach_config
+    from torchrl_coach.teaching.session import validate_teach_config
 
     cfg = make_cfg(*override.split())
     with pytest.raises(ValueError, match=re.escape(message)):

@@ -3,7 +3,7 @@
 A private ``Xvfb`` (Mesa's software OpenGL, like a machine without a GPU) shows
 the window; ``xdotool`` types into it through the X server (XTEST), as a
 keyboard would; the window's pixels are read back from the X server
-(:func:`torchrl_coach.x11.grab_window`), i.e. what a person sees. Skipped only
+(:func:`torchrl_coach.teaching.x11.grab_window`), i.e. what a person sees. Skipped only
 where no X server can be started (``Xvfb`` or ``xdotool`` missing).
 
 ``TORCHRL_COACH_SCREENSHOT=docs/teaching_window.png`` saves a grab of the real
@@ -25,16 +25,16 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from torchrl_coach.checkpoint import load_checkpoint
-from torchrl_coach.teaching import CHECKPOINT_NAME
-from torchrl_coach.teaching_display import (
+from torchrl_coach.runs.checkpoint import load_checkpoint
+from torchrl_coach.teaching.display import (
     BACKGROUND,
     LINE_HEIGHT,
     PANEL_WIDTH,
     hud_font,
     hud_origin,
 )
-from torchrl_coach.x11 import Xvfb, grab_window, start_xvfb
+from torchrl_coach.teaching.session import CHECKPOINT_NAME
+from torchrl_coach.teaching.x11 import Xvfb, grab_window, start_xvfb
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = (240, 320)  # shown at twice the size (view.scale=2)

@@ -6,9 +6,9 @@ import numpy as np
 import pygame
 import pytest
 
-from torchrl_coach import teaching_display
 from torchrl_coach.envs.kuka import make_kuka_env
-from torchrl_coach.teaching_display import (
+from torchrl_coach.teaching import display as teaching_display
+from torchrl_coach.teaching.display import (
     PANEL_WIDTH,
     TeachingWindow,
     apply_render_quality,

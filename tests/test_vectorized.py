@@ -1,4 +1,4 @@
-"""N independent runs in one process (torchrl_coach.vectorized) against the single run."""
+"""N independent runs in one process (torchrl_coach.trainers.vectorized) against the single run."""
 
 import copy
 import csv
@@ -14,19 +14,15 @@ from hydra import compose, initialize_config_dir
 from tensordict import TensorDict
 
 from torchrl_coach import CoachUpdater, make_correction_buffer, make_human_model, make_policy
-from torchrl_coach.checkpoint import load_checkpoint
-from torchrl_coach.experiment import build_run, load_policy, make_collector, validate_config
-from torchrl_coach.human_model_loss import human_model_loss
-from torchrl_coach.masked_adam import MaskedAdam
-from torchrl_coach.teachers import Oracle, SimulatedTeacher
-from torchrl_coach.tracking import read_scalars
-from torchrl_coach.vectorized import (
-    StackedCorrectionBuffer,
-    StackedMLP,
-    VectorizedCoachUpdater,
-    build_vectorized_run,
-    sampling_generator,
-)
+from torchrl_coach.data.stacked import StackedCorrectionBuffer, sampling_generator
+from torchrl_coach.modules.stacked import StackedMLP
+from torchrl_coach.objectives.human_model import human_model_loss
+from torchrl_coach.runs.checkpoint import load_checkpoint
+from torchrl_coach.runs.experiment import build_run, load_policy, make_collector, validate_config
+from torchrl_coach.runs.tracking import read_scalars
+from torchrl_coach.teachers.simulated import Oracle, SimulatedTeacher
+from torchrl_coach.trainers.masked_adam import MaskedAdam
+from torchrl_coach.trainers.vectorized import VectorizedCoachUpdater, build_vectorized_run
 
 ROOT = Path(__file__).resolve().parents[1]
 

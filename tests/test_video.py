@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 from omegaconf import OmegaConf
 
-from torchrl_coach.tracking import read_scalars
-from torchrl_coach.video import check_video_config
+from torchrl_coach.runs.tracking import read_scalars
+from torchrl_coach.runs.video import check_video_config
 
 ROOT = Path(__file__).resolve().parents[1]
 EPISODE_STEPS = 10

@@ -1,6 +1,6 @@
 """W&B tracking, offline: the runs written are read back and checked (no account, no network).
 
-Each run's ``.wandb`` file is parsed with the W&B SDK's reader (torchrl_coach.wandb_runs):
+Each run's ``.wandb`` file is parsed with the W&B SDK's reader (torchrl_coach.runs.wandb_runs):
 config columns, group, name, job type, tags, the step axis, history rows and artifacts.
 """
 
@@ -18,12 +18,12 @@ import torch
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from torchrl_coach.buffer import make_correction_buffer
-from torchrl_coach.checkpoint import load_checkpoint
-from torchrl_coach.experiment import load_policy, validate_config
-from torchrl_coach.teaching import CHECKPOINT_NAME
-from torchrl_coach.tracking import STEP_KEY, cell_name, flatten, read_scalars, unflatten
-from torchrl_coach.wandb_runs import WandbRun, find_wandb_runs, read_wandb_csv, read_wandb_file
+from torchrl_coach.data.buffer import make_correction_buffer
+from torchrl_coach.runs.checkpoint import load_checkpoint
+from torchrl_coach.runs.experiment import load_policy, validate_config
+from torchrl_coach.runs.tracking import STEP_KEY, cell_name, flatten, read_scalars, unflatten
+from torchrl_coach.runs.wandb_runs import WandbRun, find_wandb_runs, read_wandb_csv, read_wandb_file
+from torchrl_coach.teaching.session import CHECKPOINT_NAME
 
 ROOT = Path(__file__).resolve().parents[1]
 SHORT = ["total_steps=600", "eval_interval=300", "eval_episodes=1", "progress=false"]

@@ -19,13 +19,13 @@ import torchrl_coach.gl_backend  # noqa: F401  # isort: skip
 # imported the question is answered from sys.modules.
 import pandas  # noqa: F401
 
-from torchrl_coach.buffer import make_correction_buffer
-from torchrl_coach.corrective_loss import CorrectivePolicyLoss, corrective_target
-from torchrl_coach.human_model_loss import HumanModelLoss
-from torchrl_coach.models import make_human_model, make_policy
-from torchrl_coach.teacher_transform import TeacherTransform
-from torchrl_coach.teachers import Oracle, SimulatedTeacher, Teacher, feedback_probability
-from torchrl_coach.updater import METHODS, CoachUpdater, check_method
+from torchrl_coach.data.buffer import make_correction_buffer
+from torchrl_coach.envs.transforms.teacher import TeacherTransform
+from torchrl_coach.modules.models import make_human_model, make_policy
+from torchrl_coach.objectives.corrective import CorrectivePolicyLoss, corrective_target
+from torchrl_coach.objectives.human_model import HumanModelLoss
+from torchrl_coach.teachers.simulated import Oracle, SimulatedTeacher, Teacher, feedback_probability
+from torchrl_coach.trainers.updater import METHODS, CoachUpdater, check_method
 
 __version__ = "0.1.0"
 

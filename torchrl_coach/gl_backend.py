@@ -9,7 +9,7 @@ otherwise, where GLFW could only fail. A value set by the user is kept.
 
 All three backends render offscreen and work beside the teaching window once
 SDL's window framebuffer does not use OpenGL (see
-:mod:`torchrl_coach.teaching_display`); :func:`display_problems` names the
+:mod:`torchrl_coach.teaching.display`); :func:`display_problems` names the
 combinations that cannot work, with the backend to use instead.
 
 This module imports nothing but the standard library: it runs before torch,

@@ -3,7 +3,7 @@
 Each function takes the value and the name to report it under (the config key,
 ``teacher.alpha``, or a constructor argument, ``alpha``), returns the value in
 its type and raises ``ValueError("<name>=<value>: <what is allowed>")``. The
-recipes' :func:`~torchrl_coach.experiment.validate_config` calls them on a
+recipes' :func:`~torchrl_coach.runs.experiment.validate_config` calls them on a
 whole config before anything is built; the components (teacher, buffer,
 updater, loss, teaching session) call the same functions on their arguments,
 so a rule is written once.

@@ -2,7 +2,7 @@
 # Figure 5.2 (and Annex B, Figure B.2) of the thesis: the buffer size K in {3000, 15000, 30000}
 # (10%, 50% and 100% of a training's corrections, section 4.1.1) at a fixed error magnitude e,
 # relative observations, BD-COACH and D-COACH on the three Meta-World tasks; 18 jobs, each
-# training num_seeds seeds in one process (torchrl_coach/vectorized.py).
+# training num_seeds seeds in one process (torchrl_coach/trainers/vectorized.py).
 #
 #   python recipes/train.py -m +experiment=fig5_2
 #   python recipes/plot.py multirun/chapter5 --select <its cells> --out figures/fig5_2  (docs/results.md)
@@ -25,7 +25,7 @@ teacher:                     # the simulated teacher of section 4.1.5: P_h = 0.9
   epsilon: 0.1
   oracle_action: raw         # the oracle's command as it is (section 4.1.5); clipped: the ablation
 
-grid:                        # a resumable grid (torchrl_coach/grid.py): finished cells are skipped,
+grid:                        # a resumable grid (torchrl_coach/runs/grid.py): finished cells are skipped,
   figure: fig5_2              # a stopped one continues from its checkpoint, and each cell's
   results_dir: results/grid  # aggregate goes to <results_dir>/<figure>/<task>/<method>/<cell>.csv
 
@@ -37,7 +37,7 @@ logger:                      # with logger=wandb: one project for the thesis' fi
 hydra:
   callbacks:
     publish_cell:            # writes a finished cell's aggregate (at the end of each job)
-      _target_: torchrl_coach.grid.PublishCell
+      _target_: torchrl_coach.runs.grid.PublishCell
   sweeper:
     params:                  # jobs run in this order: the first value of buffer_size first
       buffer_size: 15000,3000,30000

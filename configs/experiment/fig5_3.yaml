@@ -1,7 +1,7 @@
 # @package _global_
 # Figure 5.3 (and Annex B, Figure B.3) of the thesis: each method at its best (e, K) from
 # Figures 5.1 and 5.2, with relative against absolute observations, on the three Meta-World
-# tasks; 12 jobs, each training num_seeds seeds in one process (torchrl_coach/vectorized.py).
+# tasks; 12 jobs, each training num_seeds seeds in one process (torchrl_coach/trainers/vectorized.py).
 #
 #   python recipes/train.py -m +experiment=fig5_3
 #   python recipes/plot.py multirun/chapter5 --select <its cells> --out figures/fig5_3  (docs/results.md)
@@ -34,7 +34,7 @@ teacher:                     # the simulated teacher of section 4.1.5: P_h = 0.9
   epsilon: 0.1
   oracle_action: raw         # the oracle's command as it is (section 4.1.5); clipped: the ablation
 
-grid:                        # a resumable grid (torchrl_coach/grid.py): finished cells are skipped,
+grid:                        # a resumable grid (torchrl_coach/runs/grid.py): finished cells are skipped,
   figure: fig5_3              # a stopped one continues from its checkpoint, and each cell's
   results_dir: results/grid  # aggregate goes to <results_dir>/<figure>/<task>/<method>/<cell>.csv
 
@@ -46,7 +46,7 @@ logger:                      # with logger=wandb: one project for the thesis' fi
 hydra:
   callbacks:
     publish_cell:            # writes a finished cell's aggregate (at the end of each job)
-      _target_: torchrl_coach.grid.PublishCell
+      _target_: torchrl_coach.runs.grid.PublishCell
   sweeper:
     params:                  # jobs run in this order: the first value of observation first
       observation: relative,absolute

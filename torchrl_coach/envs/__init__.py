@@ -18,7 +18,8 @@ from torchrl_coach.envs.metaworld import (
     MetaWorldOracle,
     canonical_task,
 )
-from torchrl_coach.teachers import Oracle
+from torchrl_coach.envs.transforms import TeacherTransform
+from torchrl_coach.teachers.simulated import Oracle
 
 KUKA_TASKS = ("kuka-push-box", "kuka-park-box")
 TASKS = tuple(METAWORLD_TASKS) + KUKA_TASKS
@@ -72,6 +73,7 @@ __all__ = [
     "TASKS",
     "MetaWorldEnv",
     "MetaWorldOracle",
+    "TeacherTransform",
     "make_env",
     "make_oracle",
     "task_family",

@@ -26,7 +26,7 @@ from torchrl.envs import EnvBase
 
 from torchrl_coach.envs.oracle_action import check_oracle_action, shape_oracle_action
 from torchrl_coach.envs.specs import set_task_specs
-from torchrl_coach.teachers import Oracle
+from torchrl_coach.teachers.simulated import Oracle
 
 #: Thesis name -> (Meta-World task, scripted policy class name)
 METAWORLD_TASKS: dict[str, tuple[str, str]] = {

@@ -33,7 +33,7 @@ from torchrl_coach.envs.kuka.env import (
 )
 from torchrl_coach.envs.kuka.model import BOX_HALF, PARK_SLOT_Y, PUSHER_RADIUS
 from torchrl_coach.envs.oracle_action import check_oracle_action, shape_oracle_action
-from torchrl_coach.teachers import Oracle
+from torchrl_coach.teachers.simulated import Oracle
 
 _S = STATE_INDEX
 #: Pusher centre to box centre when touching the middle of a face [m].

@@ -1,6 +1,6 @@
 """Tables of results from run folders: the numbers behind the figures and ``results/``.
 
-``recipes/plot.py`` draws the figures from these tables; :mod:`torchrl_coach.grid` writes a
+``recipes/plot.py`` draws the figures from these tables; :mod:`torchrl_coach.runs.grid` writes a
 grid cell's tables into ``results/`` as the cell finishes. A run is a folder with
 ``logs/scalars`` (a single run, or a seed of a many-seed run); its settings are read from the
 nearest ``config.yaml`` at or above it.
@@ -17,8 +17,8 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-from torchrl_coach.tracking import LOG_SUBDIR, read_scalars
-from torchrl_coach.wandb_runs import WandbRun
+from torchrl_coach.runs.tracking import LOG_SUBDIR, read_scalars
+from torchrl_coach.runs.wandb_runs import WandbRun
 
 #: A run folder, or a run read from W&B (an offline run file or a CSV export)
 Run = Path | WandbRun

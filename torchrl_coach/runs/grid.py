@@ -38,8 +38,8 @@ from hydra.experimental.callback import Callback
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
-from torchrl_coach import results
-from torchrl_coach.tracking import read_scalars
+from torchrl_coach.runs import results
+from torchrl_coach.runs.tracking import read_scalars
 
 log = logging.getLogger(__name__)
 

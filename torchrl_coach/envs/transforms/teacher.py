@@ -15,16 +15,16 @@ from torchrl.data import Bounded, Composite, TensorSpec
 from torchrl.envs.transforms import Transform
 from torchrl.envs.transforms.utils import _get_reset
 
-from torchrl_coach.teachers import Teacher
+from torchrl_coach.teachers.simulated import Teacher
 
 
 class TeacherTransform(Transform):
-    """Asks a :class:`~torchrl_coach.teachers.Teacher` for feedback at every step.
+    """Asks a :class:`~torchrl_coach.teachers.simulated.Teacher` for feedback at every step.
 
     The feedback ``h_t`` on the action ``a_t`` taken in ``s_t`` is written at
     ``("next", feedback_key)``: a float tensor shaped like the action with
     values in ``{-1, 0, 1}``. At reset the entry is zero (no step, no
-    feedback) and the teacher's :meth:`~torchrl_coach.teachers.Teacher.reset`
+    feedback) and the teacher's :meth:`~torchrl_coach.teachers.simulated.Teacher.reset`
     hook is called. The entry is declared in the observation spec so that a
     transformed env still passes ``check_env_specs``.
 

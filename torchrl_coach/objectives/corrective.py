@@ -12,7 +12,7 @@ from tensordict.utils import NestedKey
 from torchrl.data import TensorSpec
 
 from torchrl_coach import settings
-from torchrl_coach._loss_base import CoachLossBase, Reduction, half_squared_error
+from torchrl_coach.objectives.common import CoachLossBase, Reduction, half_squared_error
 
 
 def corrective_target(
@@ -40,11 +40,11 @@ def corrective_policy_loss(
     """``0.5 * mean((pi(s) - clip(a + e h))^2)`` on tensors, the target detached.
 
     The single update and D-COACH's batch update (``(a, h)`` from the data).
-    ``reduction`` and ``run_dims`` as in :func:`~torchrl_coach._loss_base.half_squared_error`.
+    ``reduction`` and ``run_dims`` as in :func:`~torchrl_coach.objectives.common.half_squared_error`.
 
     Examples:
         >>> import torch
-        >>> from torchrl_coach.corrective_loss import corrective_policy_loss
+        >>> from torchrl_coach.objectives.corrective import corrective_policy_loss
         >>> predicted = torch.tensor([[0.2, -0.4]])
         >>> action, feedback = torch.tensor([[0.0, 0.5]]), torch.tensor([[1.0, -1.0]])
         >>> corrective_policy_loss(predicted, action, feedback, 0.3, -1.0, 1.0)

@@ -18,7 +18,7 @@ this process only the comparison with ``a_{t+1}`` (the oracles here are
 stateless, so where they run changes nothing).
 
 The result is the same computation as the collector-driven loop of
-:func:`~torchrl_coach.experiment.make_collector` (same updates, same order,
+:func:`~torchrl_coach.runs.experiment.make_collector` (same updates, same order,
 same random streams), bit for bit; only the wall time differs. It needs a
 second free core: on a machine whose cores are all busy (for instance a grid
 of several jobs per machine) it only adds the cost of the exchange.
@@ -45,8 +45,8 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from torchrl.envs import EnvBase
 
-from torchrl_coach.models import plain_network
-from torchrl_coach.teachers import Oracle, SimulatedTeacher, Teacher
+from torchrl_coach.modules.models import plain_network
+from torchrl_coach.teachers.simulated import Oracle, SimulatedTeacher, Teacher
 
 #: where the worker writes its oracle's action for the state it returns
 EXPERT_ACTION_KEY = "expert_action"
@@ -283,7 +283,7 @@ def overlapped_steps(
     as the collector loop's transitions are.
 
     Where the worker computes the oracle's actions, a
-    :class:`~torchrl_coach.teachers.SimulatedTeacher` reads them instead of
+    :class:`~torchrl_coach.teachers.simulated.SimulatedTeacher` reads them instead of
     asking its own oracle, for the duration of the loop.
     """
     oracle = None

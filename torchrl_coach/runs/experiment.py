@@ -25,18 +25,18 @@ from torchrl.envs import EnvBase, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_coach import settings
-from torchrl_coach.buffer import make_correction_buffer
-from torchrl_coach.checkpoint import load_checkpoint, save_checkpoint
-from torchrl_coach.dagger import dagger_problems
+from torchrl_coach.data.buffer import make_correction_buffer
 from torchrl_coach.envs import ACTION_DIMS, make_env, make_oracle, task_family
+from torchrl_coach.envs.env_worker import EnvWorker, overlapped_steps
 from torchrl_coach.envs.metaworld import OBSERVATIONS
 from torchrl_coach.envs.oracle_action import check_oracle_action
-from torchrl_coach.models import make_human_model, make_policy
-from torchrl_coach.overlap import EnvWorker, overlapped_steps
-from torchrl_coach.teacher_transform import TeacherTransform
-from torchrl_coach.teachers import SimulatedTeacher, Teacher
-from torchrl_coach.tracking import logger_problems
-from torchrl_coach.updater import METHODS, CoachUpdater, check_method
+from torchrl_coach.envs.transforms.teacher import TeacherTransform
+from torchrl_coach.modules.models import make_human_model, make_policy
+from torchrl_coach.runs.checkpoint import load_checkpoint, save_checkpoint
+from torchrl_coach.runs.tracking import logger_problems
+from torchrl_coach.teachers.simulated import SimulatedTeacher, Teacher
+from torchrl_coach.trainers.dagger import dagger_problems
+from torchrl_coach.trainers.updater import METHODS, CoachUpdater, check_method
 
 EVAL_SEED_OFFSET = 1_000_003
 LOGGERS = ("csv", "wandb")
@@ -276,7 +276,7 @@ class TrainingSteps:
     * ``overlap=False``: a TorchRL collector of one step per batch
       (:func:`make_collector`), the updater called on each batch;
     * ``overlap=True``: the env steps in a child process while the updates of
-      the same step run here (:mod:`torchrl_coach.overlap`); needs a second
+      the same step run here (:mod:`torchrl_coach.envs.env_worker`); needs a second
       free core to be faster.
     """
 

@@ -9,7 +9,7 @@ from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModule, dispatch
 from tensordict.utils import NestedKey
 
-from torchrl_coach._loss_base import CoachLossBase, Reduction, half_squared_error
+from torchrl_coach.objectives.common import CoachLossBase, Reduction, half_squared_error
 
 
 class HumanModelLoss(CoachLossBase):
@@ -106,6 +106,6 @@ def human_model_loss(
 ) -> torch.Tensor:
     """``0.5 * mean((H(s, a) - h)^2)`` on tensors (Algorithm 4, line 14).
 
-    ``reduction`` and ``run_dims`` as in :func:`~torchrl_coach._loss_base.half_squared_error`.
+    ``reduction`` and ``run_dims`` as in :func:`~torchrl_coach.objectives.common.half_squared_error`.
     """
     return half_squared_error(predicted_feedback, feedback, reduction=reduction, run_dims=run_dims)

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from torchrl_coach.envs import make_env
-from torchrl_coach.overlap import EnvWorker
+from torchrl_coach.envs.env_worker import EnvWorker
 
 FACTORY = functools.partial(make_env, "plate-slide", seed=3, observation="relative")
 

@@ -32,7 +32,7 @@ def make_correction_buffer(
     ``a_t``) and ``"feedback"`` (``h_t``), or the keys a
     :class:`~torchrl_coach.CoachUpdater` was given. D-COACH and BD-COACH share it:
     D-COACH's stored target is derived as ``clip(a + e * h)`` when sampled
-    (see :func:`~torchrl_coach.corrective_loss.corrective_target`).
+    (see :func:`~torchrl_coach.objectives.corrective.corrective_target`).
 
     Args:
         capacity: ``K``, the number of corrections kept; once full the oldest

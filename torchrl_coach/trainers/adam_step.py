@@ -3,7 +3,7 @@ its per-call bookkeeping.
 
 :func:`fused_adam_` is the one call of the kernel behind
 ``torch.optim.Adam(fused=True)`` (``torch._fused_adam_``, a private op) in this
-package; :class:`FusedAdamStep` and :class:`~torchrl_coach.masked_adam.MaskedAdam`
+package; :class:`FusedAdamStep` and :class:`~torchrl_coach.trainers.masked_adam.MaskedAdam`
 both go through it.
 
 ``Adam(fused=True).step()`` spends a fixed time per call in Python (gathering
@@ -78,7 +78,7 @@ class FusedAdamStep:
         >>> import torch
         >>> net = torch.nn.Linear(3, 2)
         >>> opt = torch.optim.Adam(net.parameters(), lr=1e-3, fused=True)
-        >>> from torchrl_coach.adam_step import FusedAdamStep
+        >>> from torchrl_coach.trainers.adam_step import FusedAdamStep
         >>> adam = FusedAdamStep(opt)
         >>> for _ in range(3):
         ...     adam.zero_grad()

@@ -26,7 +26,7 @@ Schedule of a run of ``N`` iterations of ``T`` steps (env steps ``1 .. N T``):
   is returned, saved in ``models.pt`` and evaluated once more at the end
   (``returned/*``). The last network is saved in ``last_policy.pt``.
 
-The loop itself is :func:`~torchrl_coach.dagger.run_dagger`; this module adds the
+The loop itself is :func:`~torchrl_coach.trainers.dagger.run_dagger`; this module adds the
 evaluations, validation and logs at the points the schedule above names.
 """
 
@@ -41,8 +41,11 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
 from torchrl.envs import TransformedEnv
 
-from torchrl_coach.checkpoint import save_checkpoint
-from torchrl_coach.dagger import (
+from torchrl_coach.modules.models import make_policy
+from torchrl_coach.runs.checkpoint import save_checkpoint
+from torchrl_coach.runs.experiment import EVAL_SEED_OFFSET, base_env_factory, evaluate, run_meta
+from torchrl_coach.runs.tracking import finish, log_metrics, make_loggers
+from torchrl_coach.trainers.dagger import (
     EXPERT_ACTED_KEY,
     BestOnValidation,
     DAggerLearner,
@@ -53,9 +56,6 @@ from torchrl_coach.dagger import (
     make_expert,
     run_dagger,
 )
-from torchrl_coach.experiment import EVAL_SEED_OFFSET, base_env_factory, evaluate, run_meta
-from torchrl_coach.models import make_policy
-from torchrl_coach.tracking import finish, log_metrics, make_loggers
 
 #: The validation env's seed is ``seed + VALIDATION_SEED_OFFSET``, apart from the
 #: training env (``seed``) and the evaluation env (``seed + EVAL_SEED_OFFSET``).

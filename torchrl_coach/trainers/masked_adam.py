@@ -6,7 +6,7 @@ slices of a stacked tensor and leave the others alone. A zero gradient is not
 independent runs stacked in one tensor need a mask. This class keeps the
 optimizer state stacked like the parameters and, at each step, hands the
 slices of the chosen runs to the fused Adam kernel that
-``torch.optim.Adam(fused=True)`` calls (:func:`~torchrl_coach.adam_step.fused_adam_`). Nothing of
+``torch.optim.Adam(fused=True)`` calls (:func:`~torchrl_coach.trainers.adam_step.fused_adam_`). Nothing of
 Adam's arithmetic is rewritten here: each run gets exactly the update an
 optimizer of its own would make (bit for bit, tested), and the slices of the
 other runs are never written.
@@ -19,7 +19,7 @@ from typing import Any
 
 import torch
 
-from torchrl_coach.adam_step import fused_adam_
+from torchrl_coach.trainers.adam_step import fused_adam_
 
 
 class MaskedAdam:

@@ -2,7 +2,7 @@
 
 The session owns a pygame window showing the MuJoCo offscreen render of the
 scene with a heads-up display and the key map beside it. The person's input is
-read by a :class:`~torchrl_coach.human_teachers.HumanTeacher`, the teacher of
+read by a :class:`~torchrl_coach.teachers.human.HumanTeacher`, the teacher of
 the run's :class:`~torchrl_coach.TeacherTransform`, so buffer, updates and
 logging are the very code of the simulated-teacher recipe.
 
@@ -75,23 +75,23 @@ from torchrl.envs import EnvBase  # noqa: E402
 from torchrl.envs.utils import step_mdp  # noqa: E402
 
 from torchrl_coach import settings  # noqa: E402
-from torchrl_coach.checkpoint import (  # noqa: E402
+from torchrl_coach.gl_backend import display_problems  # noqa: E402
+from torchrl_coach.runs.checkpoint import (  # noqa: E402
     CheckpointError,
     check_buffer_snapshot,
     load_checkpoint,
     save_checkpoint,
 )
-from torchrl_coach.experiment import Run  # noqa: E402
-from torchrl_coach.gl_backend import display_problems  # noqa: E402
-from torchrl_coach.human_teachers import GamepadTeacher, HumanTeacher, KeyboardTeacher  # noqa: E402
-from torchrl_coach.teaching_display import (  # noqa: E402
+from torchrl_coach.runs.experiment import Run  # noqa: E402
+from torchrl_coach.runs.tracking import log_metrics  # noqa: E402
+from torchrl_coach.teachers.human import GamepadTeacher, HumanTeacher, KeyboardTeacher  # noqa: E402
+from torchrl_coach.teaching.display import (  # noqa: E402
     PLACEHOLDER_SIZE,
     RENDER_QUALITIES,
     TeachingWindow,
     apply_render_quality,
     slow_render_hint,
 )
-from torchrl_coach.tracking import log_metrics  # noqa: E402
 
 CHECKPOINT_NAME = "checkpoint.pt"
 BUFFER_DIR = "buffer"
@@ -159,7 +159,7 @@ class SessionSettings:
             cheap in software, shown large).
         quality: ``full``, ``fast`` (no multisampling, no shadows) or ``auto``
             (``full`` with a GPU, else ``fast``), see
-            :func:`~torchrl_coach.teaching_display.apply_render_quality`.
+            :func:`~torchrl_coach.teaching.display.apply_render_quality`.
         screenshot: a PNG path where the window is saved when the session ends.
         title: the window's title.
     """
@@ -226,8 +226,8 @@ class TeachingSession:
     """The live loop: show, read the person, step, learn, checkpoint.
 
     Args:
-        run: the run made by :func:`~torchrl_coach.experiment.build_run` with a
-            :class:`~torchrl_coach.human_teachers.HumanTeacher` and the buffer's
+        run: the run made by :func:`~torchrl_coach.runs.experiment.build_run` with a
+            :class:`~torchrl_coach.teachers.human.HumanTeacher` and the buffer's
             ``scratch_dir`` under ``run_dir/buffer/``; its envs must render
             (``render_mode="rgb_array"``) unless ``settings.show_scene`` is False.
         run_dir: where checkpoints, buffer snapshots and logs go.
@@ -868,7 +868,7 @@ class TeachingSession:
     def restore(self) -> dict[str, Any]:
         """Continues from ``run_dir``'s checkpoint: networks, optimizers, counters, buffer.
 
-        Raises :class:`~torchrl_coach.checkpoint.CheckpointError` on a damaged
+        Raises :class:`~torchrl_coach.runs.checkpoint.CheckpointError` on a damaged
         file or one made with another configuration (task, method, dimensions).
         """
         try:
@@ -938,7 +938,7 @@ HUMAN_TEACHERS = ("keyboard", "gamepad")
 
 def validate_teach_config(cfg: DictConfig) -> None:
     """Raises ``ValueError`` naming each bad teaching setting, before anything is built."""
-    from torchrl_coach.experiment import config_problems
+    from torchrl_coach.runs.experiment import config_problems
 
     problems = config_problems(cfg, min_eval_interval=0)
     checks = [
@@ -999,7 +999,7 @@ def load_script(path: str | Path) -> ScriptedEvents:
     """
     import json
 
-    from torchrl_coach.human_teachers import key_code
+    from torchrl_coach.teachers.human import key_code
 
     entries = json.loads(Path(path).read_text())["events"]
     by_step: dict[int, list[pygame.event.Event]] = {}
@@ -1042,8 +1042,8 @@ def build_session(
     (``run_dir`` should then be that folder).
     """
     from torchrl_coach.envs import ACTION_DIMS, task_family
-    from torchrl_coach.experiment import build_run
-    from torchrl_coach.human_teachers import make_human_teacher
+    from torchrl_coach.runs.experiment import build_run
+    from torchrl_coach.teachers.human import make_human_teacher
 
     validate_teach_config(cfg)
     run_dir = Path(run_dir)

@@ -10,7 +10,7 @@ The pieces, in the order Algorithm 1 uses them:
   ``D`` (line 12) in a TorchRL replay buffer, and the regression of ``pi_hat_{i+1}``
   on it (line 13) with TorchRL's behaviour-cloning loss.
 
-:mod:`torchrl_coach.dagger_training` runs them as the ``method=dagger`` recipe.
+:mod:`torchrl_coach.runs.dagger_training` runs them as the ``method=dagger`` recipe.
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ from torchrl.envs.transforms.utils import _get_reset
 from torchrl.objectives import BCLoss
 
 from torchrl_coach.envs import make_oracle
-from torchrl_coach.teachers import Oracle
+from torchrl_coach.teachers.simulated import Oracle
 
 BETA_SCHEDULES = ("decay", "constant")
 #: Where the expert's label ``pi*(s)`` of the current state is written.
@@ -158,7 +158,7 @@ def make_expert(cfg: DictConfig) -> Oracle:
 
     The single place the DAgger path makes its oracle: ``teacher.oracle_action`` chooses
     which action it reports (raw, clipped or normalized), as for
-    :func:`~torchrl_coach.experiment.make_simulated_teacher`.
+    :func:`~torchrl_coach.runs.experiment.make_simulated_teacher`.
     """
     return make_oracle(cfg.env.name, oracle_action=str(cfg.teacher.get("oracle_action", "raw")))
 

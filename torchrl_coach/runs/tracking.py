@@ -206,7 +206,7 @@ class CoachWandbLogger(WandbLogger):
         """``models.pt`` (with the run's ``config.yaml``) as an artifact of type ``model``."""
         import wandb
 
-        from torchrl_coach.checkpoint import load_checkpoint
+        from torchrl_coach.runs.checkpoint import load_checkpoint
 
         _, meta = load_checkpoint(models)
         step = self._step_registry.get(STEP_KEY)

@@ -1,10 +1,10 @@
 """A person as the teacher: corrections from a keyboard or a gamepad.
 
-A person is one more :class:`~torchrl_coach.teachers.Teacher`: the teacher
+A person is one more :class:`~torchrl_coach.teachers.simulated.Teacher`: the teacher
 transform asks it for ``h_t`` at every step and everything downstream (buffer,
 updates, logging) is the same code as with the simulated teacher. What differs
 is where ``h`` comes from: the input devices, read through pygame events by the
-teaching session (:mod:`torchrl_coach.teaching`), which calls
+teaching session (:mod:`torchrl_coach.teaching.session`), which calls
 :meth:`HumanTeacher.handle_event` for every event and :meth:`HumanTeacher.latch`
 when a frame's display period ends.
 
@@ -17,7 +17,7 @@ Opposite inputs on the same dimension at the same time cancel out.
 Timing: the feedback of step ``t`` is what the person did while frame ``t``
 was on screen. A key held at any moment of the frame counts, so a tap pressed
 and released within one frame is not lost (it would be if only the state at the
-end of the frame were read). See :mod:`torchrl_coach.teaching` for the
+end of the frame were read). See :mod:`torchrl_coach.teaching.session` for the
 reaction-delay option.
 """
 
@@ -35,7 +35,7 @@ import torch  # noqa: E402
 from tensordict import TensorDictBase  # noqa: E402
 
 from torchrl_coach import settings  # noqa: E402
-from torchrl_coach.teachers import Teacher  # noqa: E402
+from torchrl_coach.teachers.simulated import Teacher  # noqa: E402
 
 
 def key_code(name: str) -> int:
@@ -258,7 +258,7 @@ class KeyboardTeacher(HumanTeacher):
     Examples:
         >>> import pygame, torch
         >>> from tensordict import TensorDict
-        >>> from torchrl_coach.human_teachers import KUKA_KEYS, KeyboardTeacher
+        >>> from torchrl_coach.teachers.human import KUKA_KEYS, KeyboardTeacher
         >>> teacher = KeyboardTeacher(KUKA_KEYS, action_dim=2)
         >>> _ = teacher.handle_event(pygame.event.Event(pygame.KEYDOWN, key=pygame.K_UP))
         >>> teacher.latch()

@@ -22,7 +22,7 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
-from torchrl_coach.tracking import STEP_KEY, unflatten
+from torchrl_coach.runs.tracking import STEP_KEY, unflatten
 
 
 @dataclass(eq=False)  # compared (and cached) by identity, like the run folders

@@ -128,7 +128,7 @@ class SimulatedTeacher(Teacher):
     Examples:
         >>> import torch
         >>> from tensordict import TensorDict
-        >>> from torchrl_coach.teachers import Oracle, SimulatedTeacher
+        >>> from torchrl_coach.teachers.simulated import Oracle, SimulatedTeacher
         >>> class Zero(Oracle):
         ...     def action(self, td):
         ...         return torch.zeros_like(td["action"])

@@ -19,14 +19,14 @@ from tensordict.utils import NestedKey, unravel_key
 from torchrl.data import RandomSampler, TensorDictReplayBuffer, TensorSpec
 
 from torchrl_coach import settings
-from torchrl_coach.adam_step import FusedAdamStep
-from torchrl_coach.corrective_loss import (
+from torchrl_coach.modules.models import plain_network
+from torchrl_coach.objectives.corrective import (
     CorrectivePolicyLoss,
     corrective_policy_loss,
     policy_loss_from_human_model,
 )
-from torchrl_coach.human_model_loss import HumanModelLoss, human_model_loss
-from torchrl_coach.models import plain_network
+from torchrl_coach.objectives.human_model import HumanModelLoss, human_model_loss
+from torchrl_coach.trainers.adam_step import FusedAdamStep
 
 METHODS = ("d_coach", "bd_coach", "coach")
 Method = Literal["d_coach", "bd_coach", "coach"]
@@ -196,14 +196,14 @@ class FastPath:
     Attributes:
         networks: the updates call the networks inside the policy and the
             human model on tensors, with the losses' functions
-            (:func:`~torchrl_coach.corrective_loss.corrective_policy_loss`...),
+            (:func:`~torchrl_coach.objectives.corrective.corrective_policy_loss`...),
             rather than the loss modules' tensordict ``forward``. Needs plain
             ``TensorDictModule`` modules reading the updater's keys.
         buffer: corrections are written by the buffer's writer and mini-batches
             drawn by its sampler from its storage, rather than ``buffer.add``
             and ``buffer.sample``. Needs a uniform ``RandomSampler`` and no
             buffer transform.
-        adam: Adam's steps are :class:`~torchrl_coach.adam_step.FusedAdamStep`'s,
+        adam: Adam's steps are :class:`~torchrl_coach.trainers.adam_step.FusedAdamStep`'s,
             rather than ``optimizer.step()``.
     """
 
@@ -252,7 +252,7 @@ class CoachUpdater:
         fast_path: ``True`` (the default) makes the same updates, bit for bit
             (tested), with less per-call work wherever the pieces allow it:
             networks called on tensors, the buffer's writer and sampler, Adam
-            stepped by :class:`~torchrl_coach.adam_step.FusedAdamStep` (see
+            stepped by :class:`~torchrl_coach.trainers.adam_step.FusedAdamStep` (see
             :class:`FastPath`; :attr:`fast_path` says which parts apply).
             ``False`` makes every update through the loss modules' ``forward``,
             ``buffer.add``/``buffer.sample`` and ``optimizer.step()``, as a

@@ -17,7 +17,7 @@ the runs that make it:
   per run with its own uniform sampler, whose random stream reproduces what
   the single run's global RNG draws.
 * :class:`VectorizedCoachUpdater`: the schedule of
-  :func:`~torchrl_coach.updater.plan_step` (elementwise over the runs) and the
+  :func:`~torchrl_coach.trainers.updater.plan_step` (elementwise over the runs) and the
   loss functions the single run's losses call (:func:`corrective_policy_loss`,
   :func:`policy_loss_from_human_model`, :func:`human_model_loss`, reduced per
   run), applied to the runs that update; the others are left exactly as they
@@ -29,7 +29,6 @@ a stack from the training config (``python recipes/train.py num_seeds=16``).
 
 from __future__ import annotations
 
-import copy
 import csv
 import math
 import time
@@ -41,25 +40,28 @@ from typing import Any
 
 import torch
 from omegaconf import DictConfig, OmegaConf
-from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModule, TensorDictModuleBase
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
-from torch import nn
 from torchrl._utils import timeit
 from torchrl.data import TensorSpec
 from torchrl.envs import EnvBase, ParallelEnv, SerialEnv, TransformedEnv
 from tqdm import tqdm
 
-from torchrl_coach import settings
-from torchrl_coach.buffer import CORRECTION_KEYS
-from torchrl_coach.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from torchrl_coach.corrective_loss import (
+from torchrl_coach.data.buffer import CORRECTION_KEYS
+from torchrl_coach.data.stacked import StackedCorrectionBuffer, sampling_generator
+from torchrl_coach.envs import make_env
+from torchrl_coach.envs.transforms.teacher import TeacherTransform, has_feedback
+from torchrl_coach.modules.models import make_human_model, make_policy
+from torchrl_coach.modules.stacked import StackedMLP, StackedPolicy
+from torchrl_coach.objectives.corrective import (
     CorrectivePolicyLoss,
     corrective_policy_loss,
     policy_loss_from_human_model,
 )
-from torchrl_coach.envs import make_env
-from torchrl_coach.experiment import (
+from torchrl_coach.objectives.human_model import human_model_loss
+from torchrl_coach.runs.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from torchrl_coach.runs.experiment import (
     EVAL_SEED_OFFSET,
     _error_magnitude,
     env_kwargs,
@@ -69,246 +71,22 @@ from torchrl_coach.experiment import (
     run_meta,
     validate_config,
 )
-from torchrl_coach.human_model_loss import human_model_loss
-from torchrl_coach.interrupt import StopRequest
-from torchrl_coach.masked_adam import MaskedAdam
-from torchrl_coach.models import make_human_model, make_policy
-from torchrl_coach.teacher_transform import TeacherTransform, has_feedback
-from torchrl_coach.tracking import finish, log_metrics, make_loggers
-from torchrl_coach.updater import check_keys, check_method, check_update_settings, plan_step
-
-# Element-wise activations: applying them to a stacked tensor is applying them per run.
-_ELEMENTWISE = (
-    nn.Tanh,
-    nn.ReLU,
-    nn.ELU,
-    nn.SELU,
-    nn.SiLU,
-    nn.GELU,
-    nn.Sigmoid,
-    nn.LeakyReLU,
-    nn.Softplus,
-    nn.Identity,
+from torchrl_coach.runs.interrupt import StopRequest
+from torchrl_coach.runs.tracking import finish, log_metrics, make_loggers
+from torchrl_coach.trainers.masked_adam import MaskedAdam
+from torchrl_coach.trainers.updater import (
+    check_keys,
+    check_method,
+    check_update_settings,
+    plan_step,
 )
-
-
-class StackedMLP:
-    """``R`` TorchRL MLPs of one architecture, evaluated in one batched call.
-
-    Args:
-        modules: one :class:`~tensordict.nn.TensorDictModule` per run, each
-            wrapping a TorchRL :class:`~torchrl.modules.MLP` (``Linear`` layers
-            and element-wise activations, as :func:`make_policy` and
-            :func:`make_human_model` build them). Their parameters are copied;
-            the modules themselves are not changed.
-
-    ``params`` holds ``[W_1^T, b_1, W_2^T, b_2, ...]``, each stacked along dim 0.
-    """
-
-    def __init__(self, modules: Sequence[TensorDictModule]) -> None:
-        if not modules:
-            raise ValueError("StackedMLP needs at least one module.")
-        template = modules[0]
-        self.in_keys = list(template.in_keys)
-        self.out_keys = list(template.out_keys)
-        self.num_runs = len(modules)
-        self._linear_names: list[str] = []
-        self._layers: list[nn.Module | int] = []  # an activation, or the index of a Linear
-        for name, layer in template.module.named_children():
-            if isinstance(layer, nn.Linear):
-                self._layers.append(len(self._linear_names))
-                self._linear_names.append(name)
-            elif isinstance(layer, _ELEMENTWISE):
-                self._layers.append(layer)
-            else:
-                raise TypeError(
-                    f"StackedMLP handles Linear layers and element-wise activations, "
-                    f"got {type(layer).__name__}."
-                )
-        stacked = TensorDict.from_modules(*(m.module for m in modules))
-        params: list[torch.Tensor] = []
-        for name in self._linear_names:
-            params.append(stacked[name, "weight"].data.transpose(-2, -1).contiguous())
-            params.append(stacked[name, "bias"].data.clone())
-        self.params = params
-        self._template = copy.deepcopy(template)
-
-    def leaves(self, runs: torch.Tensor | None) -> list[torch.Tensor]:
-        """Autograd leaves for the parameters of ``runs`` (all runs if ``None``)."""
-        if runs is None or len(runs) == self.num_runs:
-            # Share the storage: no copy when every run updates.
-            return [p.detach().requires_grad_() for p in self.params]
-        return [p.index_select(0, runs).requires_grad_() for p in self.params]
-
-    def __call__(self, params: Sequence[torch.Tensor], *inputs: torch.Tensor) -> torch.Tensor:
-        """Outputs for inputs shaped ``(runs, batch, features)`` (concatenated, like ``MLP``)."""
-        x = inputs[0] if len(inputs) == 1 else torch.cat(inputs, -1)
-        for layer in self._layers:
-            if isinstance(layer, int):
-                weight_t, bias = params[2 * layer], params[2 * layer + 1]
-                x = torch.baddbmm(bias.unsqueeze(-2), x, weight_t)
-            else:
-                x = layer(x)
-        return x
-
-    def module(self, run: int) -> TensorDictModule:
-        """A stand-alone copy of run ``run``'s network (for evaluation and saving)."""
-        module = copy.deepcopy(self._template)
-        self.load_into(run, module)
-        return module
-
-    @torch.no_grad()
-    def load_into(self, run: int, module: TensorDictModule) -> None:
-        """Copies run ``run``'s parameters into ``module`` (same architecture)."""
-        layers = dict(module.module.named_children())
-        for j, name in enumerate(self._linear_names):
-            layers[name].weight.copy_(self.params[2 * j][run].transpose(0, 1))
-            layers[name].bias.copy_(self.params[2 * j + 1][run])
-
-    def state_dict(self, run: int) -> dict[str, torch.Tensor]:
-        """Run ``run``'s parameters as the single run's ``module.state_dict()``."""
-        return self.module(run).state_dict()
-
-
-class StackedPolicy(TensorDictModuleBase):
-    """The acting policy of all runs: run ``r`` acts in environment ``r``.
-
-    Reads ``"observation"`` shaped ``(R, obs)`` and writes ``"action"`` ``(R, act)``.
-    """
-
-    def __init__(self, net: StackedMLP) -> None:
-        super().__init__()
-        self.net = net
-        self.in_keys = list(net.in_keys)
-        self.out_keys = list(net.out_keys)
-
-    @torch.no_grad()
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        inputs = [tensordict.get(k).unsqueeze(-2) for k in self.in_keys]
-        out = self.net(self.net.params, *inputs).squeeze(-2)
-        tensordict.set(self.out_keys[0], out)
-        return tensordict
-
-
-class StackedCorrectionBuffer:
-    """One corrections buffer per run, stored as ``(R, K, ...)`` tensors.
-
-    Each run's buffer behaves as the single run's
-    :func:`~torchrl_coach.buffer.make_correction_buffer`: first in, first out
-    (a write cursor per run), and mini-batches drawn uniformly with
-    replacement with ``torch.randint(0, len, (batch_size,))``, the call
-    TorchRL's ``RandomSampler`` makes. Run ``r`` draws from ``generators[r]``;
-    given the global RNG state the single run has when it starts training,
-    it samples exactly the same indices.
-
-    Args:
-        num_runs: ``R``.
-        capacity: ``K`` per run.
-        batch_size: mini-batch size per run.
-        generators: one per run (default: fresh, seeded by PyTorch).
-    """
-
-    def __init__(
-        self,
-        num_runs: int,
-        capacity: int,
-        *,
-        batch_size: int = 20,
-        generators: Sequence[torch.Generator] | None = None,
-    ) -> None:
-        settings.buffer_size(capacity, settings.batch_size(batch_size), "capacity")
-        if generators is None:
-            generators = [torch.Generator() for _ in range(num_runs)]
-            for g in generators:
-                g.seed()
-        if len(generators) != num_runs:
-            raise ValueError(f"{len(generators)} generators for {num_runs} runs.")
-        self.num_runs, self.capacity, self.batch_size = num_runs, capacity, batch_size
-        self.generators = list(generators)
-        # Plain tensors, (R, K, ...) per key, allocated at the first write: indexing
-        # them costs a fraction of indexing a TensorDict, on every step.
-        self.storage: dict[str, torch.Tensor] | None = None
-        self._len = [0] * num_runs
-        self._cursor = [0] * num_runs
-
-    def lengths(self) -> torch.Tensor:
-        """Corrections held by each run, ``(R,)``."""
-        return torch.tensor(self._len)
-
-    def add(self, runs: torch.Tensor, data: Mapping[str, torch.Tensor]) -> None:
-        """Appends ``data[key][i]`` to the buffer of run ``runs[i]`` (keys: ``CORRECTION_KEYS``)."""
-        runs_list = runs.tolist()
-        if not runs_list:
-            return
-        if self.storage is None:
-            self.storage = {
-                k: torch.zeros(
-                    self.num_runs, self.capacity, *data[k].shape[1:], dtype=data[k].dtype
-                )
-                for k in CORRECTION_KEYS
-            }
-        slots = torch.tensor([self._cursor[r] for r in runs_list])
-        for k, v in self.storage.items():
-            v[runs, slots] = data[k]
-        for r in runs_list:
-            self._cursor[r] = (self._cursor[r] + 1) % self.capacity
-            self._len[r] = min(self._len[r] + 1, self.capacity)
-
-    def sample(self, runs: torch.Tensor) -> dict[str, torch.Tensor]:
-        """A mini-batch per run of ``runs``: tensors shaped ``(len(runs), batch_size, ...)``."""
-        runs_list = runs.tolist()
-        if any(self._len[r] == 0 for r in runs_list):
-            raise RuntimeError("cannot sample from an empty corrections buffer.")
-        index = torch.stack(
-            [
-                torch.randint(0, self._len[r], (self.batch_size,), generator=self.generators[r])
-                for r in runs_list
-            ]
-        )
-        runs = runs.unsqueeze(-1)
-        return {k: v[runs, index] for k, v in self.storage.items()}
-
-    def run_contents(self, run: int) -> TensorDict | None:
-        """Run ``run``'s corrections in storage order (as ``buffer[:]`` of a single run)."""
-        if self.storage is None or self._len[run] == 0:
-            return None
-        n = self._len[run]
-        return TensorDict({k: v[run, :n].clone() for k, v in self.storage.items()}, batch_size=[n])
-
-    def state_dict(self) -> dict[str, Any]:
-        return {
-            "storage": self.storage,
-            "len": list(self._len),
-            "cursor": list(self._cursor),
-            "generators": [g.get_state() for g in self.generators],
-        }
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.storage = state["storage"]
-        self._len, self._cursor = list(state["len"]), list(state["cursor"])
-        for g, s in zip(self.generators, state["generators"], strict=True):
-            g.set_state(s)
-
-
-def sampling_generator(seed: int, build: Any = None) -> torch.Generator:
-    """A generator in the state the global RNG has once a single run is built.
-
-    ``build`` (called after ``torch.manual_seed(seed)``) must draw what the
-    single run draws before training: its networks' initialisation.
-    """
-    torch.manual_seed(seed)
-    if build is not None:
-        build()
-    g = torch.Generator()
-    g.set_state(torch.get_rng_state())
-    return g
 
 
 class VectorizedCoachUpdater:
     """D-COACH / BD-COACH for ``R`` independent runs, one time step of all of them at a time.
 
-    Per run this is :class:`~torchrl_coach.updater.CoachUpdater`: the same
-    schedule (:func:`~torchrl_coach.updater.plan_step`, evaluated per run), the
+    Per run this is :class:`~torchrl_coach.trainers.updater.CoachUpdater`: the same
+    schedule (:func:`~torchrl_coach.trainers.updater.plan_step`, evaluated per run), the
     same order of updates at a step (single update, D-COACH's batch update
     before the append, append, batch update), the same losses and one Adam
     step per update. Runs are stacked, never mixed: each has its own
@@ -329,7 +107,7 @@ class VectorizedCoachUpdater:
         >>> import torch
         >>> from tensordict import TensorDict
         >>> from torchrl_coach import make_human_model, make_policy
-        >>> from torchrl_coach.vectorized import (
+        >>> from torchrl_coach.trainers.vectorized import (
         ...     StackedCorrectionBuffer, VectorizedCoachUpdater)
         >>> updater = VectorizedCoachUpdater(
         ...     "bd_coach", policies=[make_policy(6, 4) for _ in range(3)],

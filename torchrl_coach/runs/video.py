@@ -33,8 +33,8 @@ from torchrl.record import PixelRenderTransform, VideoRecorder
 from torchrl.record.loggers import Logger
 
 from torchrl_coach import settings
-from torchrl_coach.experiment import evaluate, make_base_env
-from torchrl_coach.tracking import LOG_SUBDIR
+from torchrl_coach.runs.experiment import evaluate, make_base_env
+from torchrl_coach.runs.tracking import LOG_SUBDIR
 
 #: Seed offset of the env the videos are played in (training: seed, evaluation: seed + 1_000_003).
 VIDEO_SEED_OFFSET = 2_000_003

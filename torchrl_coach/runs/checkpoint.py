@@ -12,7 +12,7 @@ whatever a crafted file names. What is saved is therefore kept to those types
 A file from elsewhere that holds other objects is refused, with the name of the
 first one. One you made yourself and trust can be rewritten in plain types::
 
-    python -m torchrl_coach.checkpoint convert path/to/checkpoint.pt
+    python -m torchrl_coach.runs.checkpoint convert path/to/checkpoint.pt
 """
 
 from __future__ import annotations
@@ -30,8 +30,8 @@ from typing import Any
 import numpy as np
 import torch
 
-FORMAT = "torchrl_coach.checkpoint/1"
-CONVERT_HINT = "python -m torchrl_coach.checkpoint convert"
+FORMAT = "torchrl_coach.runs.checkpoint/1"
+CONVERT_HINT = "python -m torchrl_coach.runs.checkpoint convert"
 
 
 class CheckpointError(ValueError):
@@ -183,7 +183,7 @@ def convert(path: str | Path) -> Path:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
-        prog="python -m torchrl_coach.checkpoint",
+        prog="python -m torchrl_coach.runs.checkpoint",
         description="Rewrite a trusted checkpoint in tensors and plain values.",
     )
     parser.add_argument("command", choices=["convert"])

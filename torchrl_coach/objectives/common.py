@@ -51,7 +51,7 @@ def half_squared_error(
 
     Examples:
         >>> import torch
-        >>> from torchrl_coach._loss_base import half_squared_error
+        >>> from torchrl_coach.objectives.common import half_squared_error
         >>> predicted, target = torch.tensor([[0.5, -0.5]]), torch.tensor([[1.0, 0.5]])
         >>> half_squared_error(predicted, target)  # 0.5 * (0.25 + 1.0) / 2
         tensor(0.3125)

@@ -1,0 +1,126 @@
+"""One corrections buffer per run for ``R`` runs, stored as stacked tensors."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import torch
+from tensordict import TensorDict
+
+from torchrl_coach import settings
+from torchrl_coach.data.buffer import CORRECTION_KEYS
+
+
+class StackedCorrectionBuffer:
+    """One corrections buffer per run, stored as ``(R, K, ...)`` tensors.
+
+    Each run's buffer behaves as the single run's
+    :func:`~torchrl_coach.data.buffer.make_correction_buffer`: first in, first out
+    (a write cursor per run), and mini-batches drawn uniformly with
+    replacement with ``torch.randint(0, len, (batch_size,))``, the call
+    TorchRL's ``RandomSampler`` makes. Run ``r`` draws from ``generators[r]``;
+    given the global RNG state the single run has when it starts training,
+    it samples exactly the same indices.
+
+    Args:
+        num_runs: ``R``.
+        capacity: ``K`` per run.
+        batch_size: mini-batch size per run.
+        generators: one per run (default: fresh, seeded by PyTorch).
+    """
+
+    def __init__(
+        self,
+        num_runs: int,
+        capacity: int,
+        *,
+        batch_size: int = 20,
+        generators: Sequence[torch.Generator] | None = None,
+    ) -> None:
+        settings.buffer_size(capacity, settings.batch_size(batch_size), "capacity")
+        if generators is None:
+            generators = [torch.Generator() for _ in range(num_runs)]
+            for g in generators:
+                g.seed()
+        if len(generators) != num_runs:
+            raise ValueError(f"{len(generators)} generators for {num_runs} runs.")
+        self.num_runs, self.capacity, self.batch_size = num_runs, capacity, batch_size
+        self.generators = list(generators)
+        # Plain tensors, (R, K, ...) per key, allocated at the first write: indexing
+        # them costs a fraction of indexing a TensorDict, on every step.
+        self.storage: dict[str, torch.Tensor] | None = None
+        self._len = [0] * num_runs
+        self._cursor = [0] * num_runs
+
+    def lengths(self) -> torch.Tensor:
+        """Corrections held by each run, ``(R,)``."""
+        return torch.tensor(self._len)
+
+    def add(self, runs: torch.Tensor, data: Mapping[str, torch.Tensor]) -> None:
+        """Appends ``data[key][i]`` to the buffer of run ``runs[i]`` (keys: ``CORRECTION_KEYS``)."""
+        runs_list = runs.tolist()
+        if not runs_list:
+            return
+        if self.storage is None:
+            self.storage = {
+                k: torch.zeros(
+                    self.num_runs, self.capacity, *data[k].shape[1:], dtype=data[k].dtype
+                )
+                for k in CORRECTION_KEYS
+            }
+        slots = torch.tensor([self._cursor[r] for r in runs_list])
+        for k, v in self.storage.items():
+            v[runs, slots] = data[k]
+        for r in runs_list:
+            self._cursor[r] = (self._cursor[r] + 1) % self.capacity
+            self._len[r] = min(self._len[r] + 1, self.capacity)
+
+    def sample(self, runs: torch.Tensor) -> dict[str, torch.Tensor]:
+        """A mini-batch per run of ``runs``: tensors shaped ``(len(runs), batch_size, ...)``."""
+        runs_list = runs.tolist()
+        if any(self._len[r] == 0 for r in runs_list):
+            raise RuntimeError("cannot sample from an empty corrections buffer.")
+        index = torch.stack(
+            [
+                torch.randint(0, self._len[r], (self.batch_size,), generator=self.generators[r])
+                for r in runs_list
+            ]
+        )
+        runs = runs.unsqueeze(-1)
+        return {k: v[runs, index] for k, v in self.storage.items()}
+
+    def run_contents(self, run: int) -> TensorDict | None:
+        """Run ``run``'s corrections in storage order (as ``buffer[:]`` of a single run)."""
+        if self.storage is None or self._len[run] == 0:
+            return None
+        n = self._len[run]
+        return TensorDict({k: v[run, :n].clone() for k, v in self.storage.items()}, batch_size=[n])
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "storage": self.storage,
+            "len": list(self._len),
+            "cursor": list(self._cursor),
+            "generators": [g.get_state() for g in self.generators],
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.storage = state["storage"]
+        self._len, self._cursor = list(state["len"]), list(state["cursor"])
+        for g, s in zip(self.generators, state["generators"], strict=True):
+            g.set_state(s)
+
+
+def sampling_generator(seed: int, build: Any = None) -> torch.Generator:
+    """A generator in the state the global RNG has once a single run is built.
+
+    ``build`` (called after ``torch.manual_seed(seed)``) must draw what the
+    single run draws before training: its networks' initialisation.
+    """
+    torch.manual_seed(seed)
+    if build is not None:
+        build()
+    g = torch.Generator()
+    g.set_state(torch.get_rng_state())
+    return g

@@ -1,0 +1,1 @@
+"""Experiments: building a run from its config, evaluating, checkpoints, logs, grids, results."""
