@@ -29,7 +29,8 @@ from torchrl_coach.runs.checkpoint import load_checkpoint
 from torchrl_coach.runs.cli import report_errors
 from torchrl_coach.runs.experiment import save_models
 from torchrl_coach.runs.tracking import finish, log_corrections, make_loggers
-from torchrl_coach.teaching.session import BUFFER_DIR, build_session, validate_teach_config
+from torchrl_coach.teaching.build import build_session, validate_teach_config
+from torchrl_coach.teaching.snapshots import BUFFER_DIR
 
 
 def saved_buffer(session) -> Path | None:

@@ -64,7 +64,7 @@ def test_combinations_that_cannot_work_are_named_with_the_fix() -> None:
 def test_teach_config_refuses_a_window_without_display(monkeypatch) -> None:
     from hydra import compose, initialize_config_dir
 
-    from torchrl_coach.teaching.session import validate_teach_config
+    from torchrl_coach.teaching.build import validate_teach_config
 
     with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
         cfg = compose("teach", overrides=["view.scale=0"])

@@ -31,7 +31,9 @@ from torchrl_coach.teachers.human import (
     KeyboardTeacher,
     default_gamepad_map,
 )
-from torchrl_coach.teaching.session import CHECKPOINT_NAME, ScriptedEvents, build_session
+from torchrl_coach.teaching.build import build_session
+from torchrl_coach.teaching.script import ScriptedEvents
+from torchrl_coach.teaching.snapshots import CHECKPOINT_NAME
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -594,7 +596,7 @@ def test_crafted_teaching_checkpoint_and_buffer_are_refused(saved_session, tmp_p
     ],
 )
 def test_each_teach_setting_is_checked(override: str, message: str) -> None:
-    from torchrl_coach.teaching.session import validate_teach_config
+    from torchrl_coach.teaching.build import validate_teach_config
 
     cfg = make_cfg(*override.split())
     with pytest.raises(ValueError, match=re.escape(message)):

@@ -33,7 +33,7 @@ from torchrl_coach.teaching.display import (
     hud_font,
     hud_origin,
 )
-from torchrl_coach.teaching.session import CHECKPOINT_NAME
+from torchrl_coach.teaching.snapshots import CHECKPOINT_NAME
 from torchrl_coach.teaching.x11 import Xvfb, grab_window, start_xvfb
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -23,7 +23,7 @@ from torchrl_coach.runs.checkpoint import load_checkpoint
 from torchrl_coach.runs.experiment import load_policy, validate_config
 from torchrl_coach.runs.tracking import STEP_KEY, cell_name, flatten, read_scalars, unflatten
 from torchrl_coach.runs.wandb_runs import WandbRun, find_wandb_runs, read_wandb_csv, read_wandb_file
-from torchrl_coach.teaching.session import CHECKPOINT_NAME
+from torchrl_coach.teaching.snapshots import CHECKPOINT_NAME
 
 ROOT = Path(__file__).resolve().parents[1]
 SHORT = ["total_steps=600", "eval_interval=300", "eval_episodes=1", "progress=false"]

@@ -50,89 +50,32 @@ checkpoint and its snapshot are intact.
 
 from __future__ import annotations
 
-import copy
-import math
 import os
-import shutil
-import signal
-import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterable, Mapping
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 
-import numpy as np  # noqa: E402
 import pygame  # noqa: E402
 import torch  # noqa: E402
-from omegaconf import DictConfig, OmegaConf, open_dict  # noqa: E402
 from tensordict import TensorDictBase  # noqa: E402
 from torchrl.envs import EnvBase  # noqa: E402
 from torchrl.envs.utils import step_mdp  # noqa: E402
 
 from torchrl_coach import settings  # noqa: E402
-from torchrl_coach.gl_backend import display_problems  # noqa: E402
-from torchrl_coach.runs.checkpoint import (  # noqa: E402
-    CheckpointError,
-    check_buffer_snapshot,
-    load_checkpoint,
-    save_checkpoint,
-)
 from torchrl_coach.runs.experiment import Run  # noqa: E402
 from torchrl_coach.runs.tracking import log_metrics  # noqa: E402
-from torchrl_coach.teachers.human import GamepadTeacher, HumanTeacher, KeyboardTeacher  # noqa: E402
-from torchrl_coach.teaching.display import (  # noqa: E402
-    PLACEHOLDER_SIZE,
-    RENDER_QUALITIES,
-    TeachingWindow,
-    apply_render_quality,
-    slow_render_hint,
-)
-
-CHECKPOINT_NAME = "checkpoint.pt"
-BUFFER_DIR = "buffer"
-#: The live memory-mapped storage of one process: ``buffer/live-<pid>-<time>``. Each process
-#: gets its own (TorchRL will not load a snapshot over existing files); stale ones are
-#: removed once a resume has succeeded.
-LIVE_PREFIX = "live-"
-SNAPSHOT_PREFIX = "snapshot-"
-#: Marks a checkpoint as a teaching session's (a training run's is refused on resume).
-SESSION_KIND = "teaching-session"
-SPEED_STEP = 1.25
-#: The shortest time a frame stays on screen, as a fraction of the period.
-MIN_SHOW = 0.5
-SPEED_RANGE = (0.05, 8.0)  # what the - and = keys can reach
-
-#: The session's own keys (never correction keys).
-CONTROL_KEYS: dict[str, tuple[str, ...]] = {
-    "pause": ("SPACE",),
-    "restart": ("BACKSPACE",),
-    "quit": ("ESCAPE",),
-    "slower": ("MINUS", "KP_MINUS"),
-    "faster": ("EQUALS", "PLUS", "KP_PLUS"),
-}
-CONTROL_HELP = (
-    "space: pause / resume",
-    "backspace: restart the episode",
-    "esc (or close): save and quit",
-    "- / =: slower / faster",
-)
-
-
-def control_period(env: EnvBase) -> float:
-    """The wall-clock length of one env step at speed 1: the env's control period [s]."""
-    for obj in (env, getattr(env, "_env", None)):
-        dt = getattr(obj, "dt", None)
-        if isinstance(dt, (int, float)) and dt > 0:
-            return float(dt)
-    dt = getattr(sys.modules.get(type(env).__module__), "CONTROL_DT", None)
-    if isinstance(dt, (int, float)) and dt > 0:
-        return float(dt)
-    raise ValueError(f"cannot tell the control period of {type(env).__name__}; pass dt.")
+from torchrl_coach.teachers.human import HumanTeacher, KeyboardTeacher  # noqa: E402
+from torchrl_coach.teaching.controls import CONTROL_KEYS, ControlsMixin  # noqa: E402
+from torchrl_coach.teaching.display import TeachingWindow, apply_render_quality  # noqa: E402
+from torchrl_coach.teaching.pacing import PacingMixin, control_period  # noqa: E402
+from torchrl_coach.teaching.snapshots import SESSION_KIND, SessionState, SnapshotsMixin  # noqa: E402
+from torchrl_coach.teaching.view import ViewMixin  # noqa: E402
 
 
 @dataclass
@@ -187,42 +130,9 @@ class SessionSettings:
         settings.integer(self.eval_episodes, "eval_episodes", 1)
 
 
-class ScriptedEvents:
-    """Posts pygame events when the frame of a given training step is shown.
-
-    ``ScriptedEvents({3: [keydown], 6: [keyup]})`` presses as the frame of step
-    3 appears and releases during the frame of step 6; the feedback of steps 3
-    to 6 then carries the key. For tests and demos: pass it as the session's
-    ``event_script``.
-    """
-
-    def __init__(self, events: Mapping[int, Iterable[pygame.event.Event]]) -> None:
-        self.events = {int(k): list(v) for k, v in events.items()}
-        self._posted: set[int] = set()
-
-    def __call__(self, session: TeachingSession) -> None:
-        if session.mode != "train" or session.final_frame or session.step in self._posted:
-            return
-        self._posted.add(session.step)
-        for event in self.events.get(session.step, ()):
-            pygame.event.post(event)
-
-
-@dataclass
-class SessionState:
-    """The session's counters (checkpointed with the networks)."""
-
-    step: int = 0  # training steps taken (all sessions of this run)
-    episodes: int = 0  # training episodes ended (success, time-out or restart)
-    successes: int = 0
-    evaluations: int = 0
-    last_eval_success: float | None = None
-    taught_s: float = 0.0  # wall time spent teaching, pauses excluded
-    resumes: int = 0
-    history: list[dict[str, Any]] = field(default_factory=list)  # one row per episode
-
-
-class TeachingSession:
+# The session is one object (the loop reads and sets the same state everywhere); its
+# parts live in one module each as mixins: pacing, controls, view, snapshots.
+class TeachingSession(PacingMixin, ControlsMixin, ViewMixin, SnapshotsMixin):
     """The live loop: show, read the person, step, learn, checkpoint.
 
     Args:
@@ -330,7 +240,6 @@ class TeachingSession:
             "checkpoint": [],  # the part of a save on the main thread (buffer dump, copies)
         }
 
-    # ===================================================================== properties =====
     @property
     def step(self) -> int:
         """Training steps taken so far (the index of the step whose frame is on screen)."""
@@ -341,11 +250,6 @@ class TeachingSession:
         """The number of the current training episode (1-based)."""
         return self.state.episodes + 1
 
-    @property
-    def checkpoint_path(self) -> Path:
-        return self.run_dir / CHECKPOINT_NAME
-
-    # ======================================================================= the loop =====
     def run_loop(self) -> dict[str, Any]:
         """Runs until the person quits, a signal arrives or ``max_steps``; saves on the way out.
 
@@ -393,7 +297,6 @@ class TeachingSession:
             "last_eval_success": self.state.last_eval_success,
         }
 
-    # ----------------------------------------------------------------------- episodes ----
     def _start_episode(self) -> None:
         # Input during the frame that ended the last episode answers no step: dropped
         # (keys still held stay held and count from the new episode's first frame).
@@ -463,7 +366,6 @@ class TeachingSession:
             self._eval_left = self.settings.eval_episodes
             self._eval_results = []
 
-    # ------------------------------------------------------------------------- a step ----
     @torch.no_grad()
     def _act(self) -> None:
         self._td = self.run.policy(self._td)
@@ -531,553 +433,3 @@ class TeachingSession:
         self._episode_corrections += int(info["corrected"])
         if self.on_step is not None:
             self.on_step(self, transition, info)
-
-    # ========================================================================= timing =====
-    def _period(self) -> float:
-        return self.dt / self.speed
-
-    def _now(self) -> float:
-        return time.monotonic()
-
-    def _wait_frame(self) -> None:
-        """Keeps the frame on screen until its deadline, reading events (pauses hold it)."""
-        self._pump()
-        while self._quit_reason is None and not self._restart:
-            self._check_wall_limit()
-            if self.paused or not self.teacher.connected:
-                # Nothing steps: the frame stays, the display keeps refreshing.
-                self.paused_passes += 1
-                self._last_tick = None
-                self._draw()
-                if self.settings.realtime:
-                    time.sleep(0.03)
-                if self.event_script is not None:
-                    self.event_script(self)
-                self._pump()
-                self._deadline = self._now() + self._period()
-                continue
-            if not self.settings.realtime:
-                return
-            remaining = self._deadline - self._now()
-            if remaining <= 0:
-                return
-            time.sleep(min(remaining, 0.004))
-            self._pump()
-
-    def _check_wall_limit(self) -> None:
-        limit = self.settings.max_wall_s
-        if limit is not None and self._now() - self._wall_start >= limit:
-            self._quit_reason = "max_wall_s"
-
-    # ========================================================================= events =====
-    def _pump(self) -> None:
-        for event in pygame.event.get():
-            self.handle_event(event)
-
-    def handle_event(self, event: pygame.event.Event) -> None:
-        """One pygame event: a session control, a hot-plug, or input for the teacher."""
-        if event.type == pygame.QUIT:
-            self._quit_reason = "quit"
-        elif event.type == pygame.KEYDOWN and event.key in self._controls:
-            self._control(self._controls[event.key])
-        elif event.type == pygame.WINDOWFOCUSLOST:
-            self.teacher.release_all()  # a key released outside the window stays "held"
-        elif event.type == pygame.JOYDEVICEADDED:
-            self._joystick_added(int(event.device_index))
-        elif event.type == pygame.JOYDEVICEREMOVED:
-            self._joystick_removed(int(event.instance_id))
-        elif (
-            event.type == pygame.JOYBUTTONDOWN
-            and isinstance(self.teacher, GamepadTeacher)
-            and getattr(event, "instance_id", None) == self.teacher.instance_id
-            and event.button in self.gamepad_buttons.values()
-        ):
-            for action, button in self.gamepad_buttons.items():
-                if event.button == button:
-                    self._control(action)
-        else:
-            self.teacher.handle_event(event)
-
-    def _control(self, action: str) -> None:
-        if action == "pause":
-            self.paused = not self.paused
-        elif action == "restart":
-            self._restart = True
-        elif action == "quit":
-            self._quit_reason = "quit"
-        elif action in ("slower", "faster"):
-            factor = SPEED_STEP if action == "faster" else 1.0 / SPEED_STEP
-            self.speed = min(max(self.speed * factor, SPEED_RANGE[0]), SPEED_RANGE[1])
-
-    def _joystick_added(self, device_index: int) -> None:
-        if not isinstance(self.teacher, GamepadTeacher):
-            return
-        try:
-            pad = self.joystick_factory(device_index)
-            if hasattr(pad, "init"):
-                pad.init()
-            instance_id = int(pad.get_instance_id())
-        except pygame.error as err:
-            self.message = f"could not open gamepad {device_index}: {err}"
-            return
-        self._joysticks[instance_id] = pad  # a pad SDL no longer references stops reporting
-        if not self.teacher.connected:
-            self.teacher.connect(instance_id, str(pad.get_name()))
-            self.message = f"gamepad connected: {self.teacher.name}"
-
-    def _joystick_removed(self, instance_id: int) -> None:
-        self._joysticks.pop(instance_id, None)
-        if not isinstance(self.teacher, GamepadTeacher) or instance_id != self.teacher.instance_id:
-            return
-        self.teacher.disconnect()
-        if self._joysticks:  # another pad is still plugged in: carry on with it
-            other, pad = next(iter(self._joysticks.items()))
-            self.teacher.connect(other, str(pad.get_name()))
-            self.message = f"gamepad unplugged; now using {self.teacher.name}"
-        else:
-            self.message = "gamepad unplugged: paused, plug it back in to resume"
-
-    # ======================================================================== signals =====
-    def _install_signal_handlers(self) -> dict[int, Any]:
-        if threading.current_thread() is not threading.main_thread():
-            return {}
-        previous = {}
-
-        def stop(signum: int, _frame: Any) -> None:
-            if self._quit_reason is not None and signum == signal.SIGINT:
-                raise KeyboardInterrupt  # a second Ctrl-C: out now (the save still runs)
-            # Only a flag: the loop stops between steps, never inside an update.
-            self._quit_reason = signal.Signals(signum).name
-
-        for signum in (signal.SIGINT, signal.SIGTERM):
-            previous[signum] = signal.signal(signum, stop)
-        return previous
-
-    def _restore_signal_handlers(self, previous: dict[int, Any]) -> None:
-        for signum, handler in previous.items():
-            signal.signal(signum, handler)
-
-    # ======================================================================== display =====
-    def open_window(self) -> None:
-        """Starts pygame's display (the window opens with the first frame, at its size)."""
-        self.window.open(joysticks=isinstance(self.teacher, GamepadTeacher))
-
-    def close(self) -> None:
-        """Closes the window (the envs stay open: they belong to the run)."""
-        self._joysticks.clear()
-        self.window.close()
-
-    def _render(self) -> np.ndarray:
-        env = self._env.base_env if hasattr(self._env, "base_env") else self._env
-        return np.ascontiguousarray(env.render())
-
-    def _show_frame(self) -> None:
-        """Renders the scene, draws the window and starts the frame's display period."""
-        if self.settings.show_scene:
-            start = time.perf_counter()
-            frame = self._render()
-            self.timings["render"].append(time.perf_counter() - start)
-            self.window.ensure(frame.shape[:2], len(self.hud_lines()))
-            self.window.set_frame(frame)
-        else:
-            self.window.ensure(PLACEHOLDER_SIZE, len(self.hud_lines()))
-        self._draw()
-        now = self._now()
-        # Deadlines keep to a grid of one period, so the average pace is real time
-        # whatever a frame costs; a frame stays up at least half a period, so when
-        # rendering and learning cannot keep up the session slows down rather than
-        # flashing frames past (or racing to catch up).
-        period = self._period()
-        self._deadline = max(self._deadline + period, now + MIN_SHOW * period)
-        self._rate_window.append(now)
-        if self.event_script is not None:
-            self.event_script(self)
-
-    def achieved_speed(self) -> float:
-        """Simulated seconds per wall second over the last frames."""
-        if len(self._rate_window) < 2:
-            return float("nan")
-        span = self._rate_window[-1] - self._rate_window[0]
-        return (len(self._rate_window) - 1) * self.dt / span if span > 0 else float("nan")
-
-    def hud_lines(self) -> list[tuple[str, tuple[int, int, int]]]:
-        """The heads-up display, line by line with colours."""
-        white, grey, green, red, yellow = (
-            (235, 235, 235),
-            (160, 160, 160),
-            (90, 220, 110),
-            (240, 90, 80),
-            (250, 210, 70),
-        )
-        upd = self.run.updater
-        method = "BD-COACH" if upd.method == "bd_coach" else "D-COACH"
-        lines: list[tuple[str, tuple[int, int, int]]] = [
-            (f"{method} - {self.run.meta['task']}", white),
-        ]
-        if self.mode == "eval":
-            lines.append((f"EVALUATION ({self._eval_left} left): no corrections", yellow))
-            lines.append((f"after episode {self.state.episodes}", white))
-        else:
-            lines.append((f"episode {self.episode}   step {self.state.step}", white))
-        minutes, seconds = divmod(int(self.state.taught_s), 60)
-        lines.append(
-            (f"time {self._episode_steps * self.dt:5.1f} s   taught {minutes}:{seconds:02d}", white)
-        )
-        achieved = self.achieved_speed()
-        running = "" if math.isnan(achieved) else f" (running x{achieved:.2f})"
-        lines.append((f"speed x{self.speed:.2f}{running}", grey))
-        hint = slow_render_hint(
-            self.timings["render"],
-            self._period(),
-            achieved,
-            self.speed,
-            self.window.frame_size,
-            self.window.scale,
-            self.quality,
-        )
-        lines += [(line, yellow) for line in hint]
-        h = self.teacher.current()
-        signs = " ".join({1: "+1", -1: "-1", 0: " 0"}[int(v)] for v in h.tolist())
-        lines.append((f"correction now  [{signs} ]", green if bool((h != 0).any()) else white))
-        signs = " ".join({1: "+1", -1: "-1", 0: " 0"}[int(v)] for v in self._last_h.tolist())
-        lines.append((f"last step h     [{signs} ]", grey))
-        lines.append((f"corrections given: {upd.counts['corrections']}", white))
-        lines.append((f"buffer {len(self.run.buffer)} / {self.run.buffer.storage.max_size}", grey))
-        last = self.state.last_eval_success
-        lines.append(
-            (
-                "last evaluation: none yet"
-                if last is None
-                else f"last evaluation: {last:.0%} success",
-                white if last is None else (green if last > 0 else red),
-            )
-        )
-        if self._episode_success:
-            lines.append(("this episode: SUCCESS", green))
-        else:
-            lines.append(("this episode: running", white))
-        if self._last_outcome:
-            lines.append((f"previous: {self._last_outcome}", grey))
-        since = self._now() - self._last_checkpoint
-        lines.append((f"saved {since:.0f} s ago", grey))
-        if self.paused:
-            lines.append(("PAUSED - space to resume", yellow))
-        if not self.teacher.connected:
-            lines.append(("NO GAMEPAD - plug one in to resume", red))
-        if self.message:
-            lines.append((self.message, yellow))
-        lines.append(("", white))
-        lines.append(("corrections:", white))
-        lines += [(line, grey) for line in self.teacher.describe()]
-        lines.append(("session:", white))
-        lines += [(line, grey) for line in CONTROL_HELP]
-        if isinstance(self.teacher, GamepadTeacher):
-            buttons = self.gamepad_buttons
-            lines.append(
-                (
-                    f"pad: button {buttons.get('pause')} pause, {buttons.get('restart')} restart",
-                    grey,
-                )
-            )
-        return lines
-
-    def _draw(self) -> None:
-        self.window.draw(self.hud_lines())
-
-    def screenshot(self, path: str | Path) -> Path:
-        """Saves the window as it is now (PNG)."""
-        return self.window.save(path, self.hud_lines())
-
-    # ==================================================================== checkpoints =====
-    def _maybe_checkpoint(self) -> None:
-        if self._now() - self._last_checkpoint >= self.settings.checkpoint_every_s:
-            self.save(reason="periodic", wait=False)
-
-    def _snapshot_dir(self, seq: int) -> Path:
-        return self.run_dir / BUFFER_DIR / f"{SNAPSHOT_PREFIX}{seq:06d}"
-
-    def save(self, reason: str = "manual", *, wait: bool = True) -> Path:
-        """Checkpoints the session: buffer snapshot first, then the checkpoint file.
-
-        The buffer is dumped and the payload copied here (~5 ms); syncing the
-        snapshot to disk and writing the file happen on a worker thread unless
-        ``wait`` (quit, signals), so a periodic save does not hold up the view.
-        The main thread never touches a snapshot again once dumped.
-        """
-        self._join_checkpoint()
-        start = time.perf_counter()
-        self._snapshot_seq += 1
-        seq = self._snapshot_seq
-        snapshot = self._snapshot_dir(seq)
-        tmp = snapshot.with_name(snapshot.name + ".tmp")
-        has_data = len(self.run.buffer) > 0  # TorchRL cannot dump an unwritten storage
-        if has_data:
-            shutil.rmtree(tmp, ignore_errors=True)
-            shutil.rmtree(snapshot, ignore_errors=True)
-            self.run.buffer.dumps(tmp)  # ~2 ms: a copy into the page cache
-        payload = {
-            "updater": copy.deepcopy(self.run.updater.state_dict()),
-            "teacher": self.teacher.state_dict(),
-            "session": copy.deepcopy(self.state.__dict__),
-            "buffer_snapshot": snapshot.name if has_data else None,
-            "snapshot_seq": seq,
-            "pending_steps": len(self._pending),
-            # Mini-batch sampling draws from torch's global generator: a resumed
-            # session samples as the uninterrupted one would have.
-            "torch_rng": torch.get_rng_state(),
-            "reason": reason,
-            "saved_at": time.time(),
-        }
-        self._last_checkpoint = self._now()
-        self.timings["checkpoint"].append(time.perf_counter() - start)
-
-        def write() -> None:
-            try:
-                if has_data:
-                    _fsync_tree(tmp)  # ~30 ms on this disk: off the main thread
-                    os.replace(tmp, snapshot)  # the snapshot exists whole or not at all
-                # Only now may the checkpoint name the snapshot.
-                save_checkpoint(self.checkpoint_path, payload, self.meta)
-                self._remove_old_snapshots(keep=snapshot.name)
-            except BaseException as err:  # reported by the next save
-                self._checkpoint_error = err
-
-        if wait:
-            write()
-        else:
-            self._checkpoint_thread = threading.Thread(target=write, name="checkpoint")
-            self._checkpoint_thread.start()
-        if wait:
-            self._join_checkpoint()
-        return self.checkpoint_path
-
-    def _join_checkpoint(self) -> None:
-        if self._checkpoint_thread is not None:
-            self._checkpoint_thread.join()
-            self._checkpoint_thread = None
-        if self._checkpoint_error is not None:
-            err, self._checkpoint_error = self._checkpoint_error, None
-            raise RuntimeError(f"writing the checkpoint failed: {err}") from err
-
-    def _remove_old_snapshots(self, keep: str) -> None:
-        root = self.run_dir / BUFFER_DIR
-        for path in root.glob(f"{SNAPSHOT_PREFIX}*"):
-            if path.name != keep:
-                shutil.rmtree(path, ignore_errors=True)
-
-    def restore(self) -> dict[str, Any]:
-        """Continues from ``run_dir``'s checkpoint: networks, optimizers, counters, buffer.
-
-        Raises :class:`~torchrl_coach.runs.checkpoint.CheckpointError` on a damaged
-        file or one made with another configuration (task, method, dimensions).
-        """
-        try:
-            payload, _ = load_checkpoint(self.checkpoint_path, self.meta)
-        except CheckpointError as err:
-            raise CheckpointError(
-                f"cannot resume from {self.run_dir}: {err} Start it with the configuration "
-                f"of that session (see {self.run_dir / 'config.yaml'})."
-            ) from err
-        name = payload["buffer_snapshot"]
-        snapshot = self.run_dir / BUFFER_DIR / (name or "none")
-        if name is not None and not (snapshot / "buffer_metadata.json").is_file():
-            raise CheckpointError(f"{self.checkpoint_path} names a missing buffer {snapshot}.")
-        if name is not None:
-            check_buffer_snapshot(snapshot)  # TorchRL's loads would unpickle what it holds
-        try:
-            self.run.updater.load_state_dict(payload["updater"])
-            if name is not None:
-                self.run.buffer.loads(snapshot)
-        except (ValueError, RuntimeError, KeyError) as err:
-            raise CheckpointError(f"{self.checkpoint_path} does not fit this run: {err}") from err
-        if (
-            len(self.run.buffer) != self.run.updater.counts["corrections"]
-            and len(self.run.buffer) < self.run.buffer.storage.max_size
-        ):
-            raise CheckpointError(
-                f"{snapshot} holds {len(self.run.buffer)} corrections, the checkpoint counts "
-                f"{self.run.updater.counts['corrections']}."
-            )
-        self.teacher.load_state_dict(payload["teacher"])
-        torch.set_rng_state(payload["torch_rng"])
-        self.state = SessionState(**payload["session"])
-        self.state.resumes += 1
-        self._snapshot_seq = int(payload["snapshot_seq"])
-        # A snapshot a killed process left half-made (".tmp") or unreferenced goes, and so
-        # do the live storages of earlier processes (the snapshot holds their data).
-        live = Path(self.run.buffer.storage.scratch_dir or "").name
-        for pattern in (f"{SNAPSHOT_PREFIX}*", f"{LIVE_PREFIX}*"):
-            for path in (self.run_dir / BUFFER_DIR).glob(pattern):
-                if path.name not in (snapshot.name, live):
-                    shutil.rmtree(path, ignore_errors=True)
-        return payload
-
-
-def _fsync_tree(root: Path) -> None:
-    """Flushes every file of a freshly dumped buffer to disk (a crash keeps it whole)."""
-    for path in root.rglob("*"):
-        if path.is_file():
-            fd = os.open(path, os.O_RDONLY)
-            try:
-                os.fsync(fd)
-            finally:
-                os.close(fd)
-
-
-def delay_steps(reaction_s: float, dt: float, speed: float) -> int:
-    """Frames a person sees in ``reaction_s`` seconds of wall time at ``speed``.
-
-    The value of ``feedback_delay_steps`` that compensates a reaction time.
-    """
-    return max(0, round(reaction_s * speed / dt))
-
-
-# ============================================================================ from a config ====
-HUMAN_TEACHERS = ("keyboard", "gamepad")
-
-
-def validate_teach_config(cfg: DictConfig) -> None:
-    """Raises ``ValueError`` naming each bad teaching setting, before anything is built."""
-    from torchrl_coach.runs.experiment import config_problems
-
-    problems = config_problems(cfg, min_eval_interval=0)
-    checks = [
-        (settings.choice, cfg.teacher.kind, "teacher", HUMAN_TEACHERS),
-        (settings.positive, cfg.speed, "speed"),
-        (settings.positive, cfg.checkpoint_every_s, "checkpoint_every_s"),
-        (settings.integer, cfg.feedback_delay_steps, "feedback_delay_steps", 0),
-        (settings.optional, settings.positive, cfg.max_wall_s, "max_wall_s"),
-        (settings.boolean, cfg.view.show_scene, "view.show_scene"),
-        (settings.layer_sizes, cfg.view.render_size, "view.render_size"),
-    ]
-    if cfg.teacher.kind == "gamepad":
-        checks.append((settings.dead_zone, cfg.teacher.dead_zone, "teacher.dead_zone"))
-    for check, *args in checks:
-        try:
-            check(*args)
-        except ValueError as err:
-            problems.append(str(err))
-    if cfg.script is not None and not Path(cfg.script).is_file():
-        problems.append(f"script={cfg.script}: no such file.")
-    if not float(cfg.view.get("scale", 1.0)) > 0:
-        problems.append(f"view.scale={cfg.view.scale}: must be > 0.")
-    if cfg.view.get("quality", "full") not in RENDER_QUALITIES:
-        problems.append(
-            f"view.quality={cfg.view.quality!r}: choose one of {list(RENDER_QUALITIES)}."
-        )
-    problems += display_problems(bool(cfg.view.show_scene))
-    if problems:
-        raise ValueError("invalid teaching configuration:\n  - " + "\n  - ".join(problems))
-
-
-def settings_from_config(cfg: DictConfig) -> SessionSettings:
-    return SessionSettings(
-        speed=float(cfg.speed),
-        realtime=bool(cfg.realtime),
-        checkpoint_every_s=float(cfg.checkpoint_every_s),
-        feedback_delay_steps=int(cfg.feedback_delay_steps),
-        eval_interval=int(cfg.eval_interval),
-        eval_episodes=int(cfg.eval_episodes),
-        max_steps=int(cfg.total_steps),
-        max_wall_s=None if cfg.max_wall_s is None else float(cfg.max_wall_s),
-        show_scene=bool(cfg.view.show_scene),
-        scale=float(cfg.view.get("scale", 1.0)),
-        quality=str(cfg.view.get("quality", "full")),
-        screenshot=cfg.view.screenshot,
-        title=f"torchrl_coach: teaching {cfg.env.name} with {cfg.method.name}",
-    )
-
-
-def load_script(path: str | Path) -> ScriptedEvents:
-    """Scripted input from a JSON file: ``{"events": [{"step": 3, "type": "keydown",
-    "key": "LEFT"}, ...]}``.
-
-    Types: ``keydown``/``keyup`` (``key``: a pygame key name without ``K_``),
-    ``axis`` (``axis``, ``value``), ``hat`` (``hat``, ``value``: ``[x, y]``),
-    ``button_down``/``button_up`` (``button``), ``quit``; pad events take an
-    ``instance_id`` (default 0).
-    """
-    import json
-
-    from torchrl_coach.teachers.human import key_code
-
-    entries = json.loads(Path(path).read_text())["events"]
-    by_step: dict[int, list[pygame.event.Event]] = {}
-    for e in entries:
-        kind, pad = e["type"], {"instance_id": int(e.get("instance_id", 0))}
-        if kind in ("keydown", "keyup"):
-            etype = pygame.KEYDOWN if kind == "keydown" else pygame.KEYUP
-            event = pygame.event.Event(etype, key=key_code(e["key"]))
-        elif kind == "axis":
-            event = pygame.event.Event(
-                pygame.JOYAXISMOTION, axis=int(e["axis"]), value=float(e["value"]), **pad
-            )
-        elif kind == "hat":
-            event = pygame.event.Event(
-                pygame.JOYHATMOTION, hat=int(e["hat"]), value=tuple(e["value"]), **pad
-            )
-        elif kind in ("button_down", "button_up"):
-            etype = pygame.JOYBUTTONDOWN if kind == "button_down" else pygame.JOYBUTTONUP
-            event = pygame.event.Event(etype, button=int(e["button"]), **pad)
-        elif kind == "quit":
-            event = pygame.event.Event(pygame.QUIT)
-        else:
-            raise ValueError(f"{path}: unknown scripted event type {kind!r}.")
-        by_step.setdefault(int(e["step"]), []).append(event)
-    return ScriptedEvents(by_step)
-
-
-def build_session(
-    cfg: DictConfig,
-    run_dir: str | Path,
-    *,
-    loggers: list | None = None,
-    event_script: Callable[[TeachingSession], None] | None = None,
-    on_step: Callable[[TeachingSession, TensorDictBase, dict], None] | None = None,
-    joystick_factory: Callable[[int], Any] | None = None,
-) -> TeachingSession:
-    """The person's teacher, the run (buffer on disk under ``run_dir``) and the session.
-
-    With ``cfg.resume`` set, the session is restored from that folder's checkpoint
-    (``run_dir`` should then be that folder).
-    """
-    from torchrl_coach.envs import ACTION_DIMS, task_family
-    from torchrl_coach.runs.experiment import build_run
-    from torchrl_coach.teachers.human import make_human_teacher
-
-    validate_teach_config(cfg)
-    run_dir = Path(run_dir)
-    family = task_family(cfg.env.name)
-    cfg = copy.deepcopy(cfg)
-    with open_dict(cfg):
-        if cfg.env.get("env_kwargs") is None:
-            cfg.env.env_kwargs = {}
-        if not cfg.view.show_scene:
-            cfg.env.env_kwargs.pop("render_mode", None)
-        elif family == "kuka":
-            cfg.env.env_kwargs.render_size = list(cfg.view.render_size)
-    options = OmegaConf.to_container(cfg.teacher, resolve=True)
-    teacher = make_human_teacher(cfg.teacher.kind, family, ACTION_DIMS[family], options)
-    live = run_dir / BUFFER_DIR / f"{LIVE_PREFIX}{os.getpid()}-{time.time_ns()}"
-    run = build_run(cfg, teacher=teacher, scratch_dir=live)
-    buttons = None
-    if cfg.teacher.kind == "gamepad":
-        buttons = {
-            "pause": int(cfg.teacher.pause_button),
-            "restart": int(cfg.teacher.restart_button),
-        }
-    if event_script is None and cfg.script is not None:
-        event_script = load_script(cfg.script)
-    session = TeachingSession(
-        run,
-        run_dir,
-        settings_from_config(cfg),
-        loggers=loggers,
-        event_script=event_script,
-        on_step=on_step,
-        joystick_factory=joystick_factory,
-        gamepad_buttons=buttons,
-    )
-    if cfg.resume is not None:
-        session.restore()
-    return session
