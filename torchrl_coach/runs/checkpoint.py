@@ -30,7 +30,9 @@ from typing import Any
 import numpy as np
 import torch
 
-FORMAT = "torchrl_coach.runs.checkpoint/1"
+# The name of the file format, written in every file: not this module's import path (files
+# written before the package had subpackages carry it too).
+FORMAT = "torchrl_coach.checkpoint/1"
 CONVERT_HINT = "python -m torchrl_coach.runs.checkpoint convert"
 
 
