@@ -11,11 +11,13 @@ a change of the machine's load touches all of them alike):
   transform (the oracle is queried at every step), stepped with random
   actions; no network, no learning. This is the floor any training loop pays.
 * ``train``: the recipe's many-seeds steps
-  (:class:`~torchrl_coach.vectorized_steps.VectorizedSteps`: the stacked
+  (:class:`~torchrl_coach.runs.many_seeds.VectorizedSteps`: the stacked
   policy acts, the envs step, the stacked updater updates), no evaluation.
 * ``overlap``: the same with ``overlap=true``: the envs and their oracles in
   a worker process, the updates of the same step here (needs a free second
   core to be faster).
+* with ``--parallel`` also the bare loop through a TorchRL ``ParallelEnv``
+  (one process per env: slower than ``SerialEnv`` on 2 cores);
 * with ``--plain`` and N = 1 also the single-run recipe's loop (collector +
   ``CoachUpdater``).
 
@@ -39,9 +41,8 @@ import torch
 from hydra import compose, initialize_config_dir
 from torchrl._utils import timeit
 
-from torchrl_coach.experiment import build_run, make_collector
-from torchrl_coach.vectorized import build_vectorized_run
-from torchrl_coach.vectorized_steps import VectorizedSteps
+from torchrl_coach.runs.experiment import build_run, make_collector
+from torchrl_coach.runs.many_seeds import VectorizedSteps, build_vectorized_run
 
 CONFIGS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "configs")
 
@@ -119,6 +120,7 @@ def main() -> None:
     parser.add_argument("--no-serial", action="store_true", help="skip the one-process training")
     parser.add_argument("--no-overlap", action="store_true", help="skip overlap=true")
     parser.add_argument("--plain", action="store_true", help="N = 1: also the single-run loop")
+    parser.add_argument("--parallel", action="store_true", help="also the bare ParallelEnv loop")
     parser.add_argument(
         "--set", nargs="*", default=[], help="config overrides, e.g. teacher.alpha=0.4"
     )
@@ -146,6 +148,9 @@ def main() -> None:
             t_bare = bare(config(*overrides), args.steps)
             per_step.setdefault((n, "bare"), []).append(t_bare * ms)
             line = f"rep {rep + 1} N={n:3d}  bare {t_bare * ms:7.2f} ms/step"
+            if args.parallel:  # measured and dropped as the default: see docs/vectorized.md
+                t_par = bare(config(*overrides, "batched_env=parallel"), args.steps)
+                line += f"  bare-parallel {t_par * ms:7.2f} ms/step"
             for name in drivers:
                 torch.set_num_threads(args.threads)
                 t, shares = train(config(*overrides), args.steps, overlap=name == "overlap")

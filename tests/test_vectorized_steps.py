@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from torchrl_coach.checkpoint import load_checkpoint
+from torchrl_coach.runs.checkpoint import load_checkpoint
 
 ROOT = Path(__file__).resolve().parents[1]
 

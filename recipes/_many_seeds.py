@@ -1,0 +1,256 @@
+"""The many-seeds loop of ``recipes/train.py`` (``num_seeds > 1``).
+
+The library gives the pieces (:mod:`torchrl_coach.runs.many_seeds`: the stacked
+run, its steps with or without ``overlap``, its checkpoint); this module is the
+recipe's loop around them: episodes and evaluations logged per seed through
+TorchRL's loggers, ``summary.csv`` and ``aggregate.csv`` across seeds, a
+checkpoint at every evaluation, Ctrl-C / SIGTERM handled as in the single run.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import time
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+from torchrl._utils import timeit
+from tqdm import tqdm
+
+from torchrl_coach.runs.checkpoint import save_checkpoint
+from torchrl_coach.runs.experiment import evaluate
+from torchrl_coach.runs.interrupt import StopRequest
+from torchrl_coach.runs.many_seeds import (
+    VECTORIZED_CHECKPOINT,
+    VectorizedSteps,
+    build_vectorized_run,
+    restore_vectorized_state,
+    save_run_models,
+)
+from torchrl_coach.runs.tracking import finish, log_metrics, make_loggers
+
+
+def _std(values: torch.Tensor) -> float:
+    # Sample standard deviation across seeds; 0 for a single seed.
+    return float(values.std()) if values.numel() > 1 else 0.0
+
+
+class _Table:
+    """A CSV file written one row at a time (flushed, so a killed run keeps its rows).
+
+    ``resume_after=step`` continues an existing file: its rows up to ``step``
+    (the resumed checkpoint) are kept, later ones (written after the last
+    checkpoint by the run that died) are dropped, since they are made again.
+    """
+
+    def __init__(self, path: Path, columns: list[str], resume_after: int | None = None) -> None:
+        self.columns = columns
+        kept: list[list[str]] = []
+        if resume_after is not None and path.is_file():
+            with path.open(newline="") as f:
+                rows = list(csv.reader(f))
+            kept = [row for row in rows[1:] if row and int(float(row[0])) <= resume_after]
+        self._file = path.open("w", newline="")
+        self._writer = csv.writer(self._file)
+        self._writer.writerow(columns)
+        self._writer.writerows(kept)
+        self._file.flush()
+
+    def write(self, row: dict[str, Any]) -> None:
+        self._writer.writerow([row.get(c, math.nan) for c in self.columns])
+        self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def train_many_seeds(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
+    """``recipes/train.py`` for ``num_seeds`` runs at once.
+
+    Writes per run ``<run_dir>/seed_<seed>/`` (the single run's CSV logs and
+    ``models.pt``), and ``summary.csv`` (one row per seed and evaluation) and
+    ``aggregate.csv`` (mean and standard deviation across seeds per evaluation).
+    """
+    torch.set_num_threads(int(cfg.num_threads))
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    run = build_vectorized_run(cfg)
+    updater, seeds, n = run.updater, run.seeds, len(run.seeds)
+    total, interval = int(cfg.total_steps), int(cfg.eval_interval)
+    done_steps, episode = 0, torch.zeros(n, dtype=torch.long)
+    if cfg.get("resume"):
+        # Networks, optimizers, buffers, teacher streams and counters of the last
+        # evaluation; the envs start new episodes, as a resumed single run does.
+        try:
+            done_steps, episode = restore_vectorized_state(run, run_dir)
+            if done_steps >= total:
+                raise ValueError(f"the run already holds {done_steps} >= total_steps steps.")
+        except Exception:
+            run.close()
+            raise
+    else:
+        OmegaConf.save(cfg, run_dir / "config.yaml")
+    resume_after = done_steps if cfg.get("resume") else None
+    loggers = [
+        make_loggers(cfg, run_dir / f"seed_{s}", name=f"{run_dir.name}_seed{s}", seed=s)
+        for s in seeds
+    ]
+    losses = ["loss_single_update", "loss_batch_update"]
+    losses += ["loss_human_model"] if updater.method == "bd_coach" else []
+    eval_keys = ["success_rate", "return", "episode_length"]
+    summary = _Table(
+        run_dir / "summary.csv",
+        [
+            "step",
+            "seed",
+            "episode",
+            *eval_keys,
+            "feedback_rate",
+            "cumulative_corrections",
+            "buffer_size",
+            "feedback_probability",
+            *losses,
+            "wall_time",
+        ],
+        resume_after,
+    )
+    aggregate = _Table(
+        run_dir / "aggregate.csv",
+        [
+            "step",
+            "num_seeds",
+            "success_rate_mean",
+            "success_rate_std",
+            "feedback_rate_mean",
+            "feedback_rate_std",
+            "wall_time",
+        ],
+        resume_after,
+    )
+    zeros = partial(torch.zeros, n, dtype=torch.long)
+    episode_steps, episode_corrections, interval_corrections = (zeros() for _ in range(3))
+    interval_steps = 0
+    last = {"success_rate": float("nan")}
+    start = time.perf_counter()
+    pbar = tqdm(
+        total=total, initial=done_steps, disable=not cfg.progress, unit="step", desc=f"{n} seeds"
+    )
+    steps = VectorizedSteps(run, total - done_steps, overlap=bool(cfg.get("overlap", False)))
+    stop = StopRequest()  # Ctrl-C, SIGTERM: end this step, save the run there, exit
+    try:
+        for step, (data, info) in enumerate(steps, start=done_steps + 1):
+            corrected = info["corrected"].long()
+            episode_steps += 1
+            episode_corrections += corrected
+            interval_corrections += corrected
+            interval_steps += 1
+            done = data["next", "done"].reshape(n)
+            if bool(done.any()):
+                success = data["next", "success"].reshape(n)
+                for r in done.nonzero().squeeze(-1).tolist():
+                    episode[r] += 1
+                    log_metrics(
+                        loggers[r],
+                        {
+                            "episode/feedback_rate": 100.0
+                            * int(episode_corrections[r])
+                            / int(episode_steps[r]),
+                            "episode/success": float(success[r]),
+                            "episode/length": int(episode_steps[r]),
+                            "episode/index": int(episode[r]),
+                        },
+                        step,
+                    )
+                episode_steps[done] = 0
+                episode_corrections[done] = 0
+
+            if step % interval == 0 or step == total:
+                with timeit("vec/eval"):
+                    results = [
+                        evaluate(updater.policy_module(r), run.eval_envs[r], int(cfg.eval_episodes))
+                        for r in range(n)
+                    ]
+                mean_losses = updater.pop_losses()
+                feedback_rate = 100.0 * interval_corrections.double() / interval_steps
+                wall = time.perf_counter() - start
+                lengths = updater.buffer.lengths()
+                for r, seed in enumerate(seeds):
+                    row = {
+                        "step": step,
+                        "seed": seed,
+                        "episode": int(episode[r]),
+                        **results[r],
+                        "feedback_rate": float(feedback_rate[r]),
+                        "cumulative_corrections": int(updater.counts["corrections"][r]),
+                        "buffer_size": int(lengths[r]),
+                        "feedback_probability": run.teacher.probability(),
+                        **{k: float(v[r]) for k, v in mean_losses.items()},
+                        "wall_time": wall,
+                    }
+                    summary.write(row)
+                    metrics = {
+                        f"eval/{k}": v
+                        for k, v in row.items()
+                        if k != "seed" and not (isinstance(v, float) and math.isnan(v))
+                    }
+                    log_metrics(loggers[r], metrics, step)
+                success = torch.tensor(
+                    [res["success_rate"] for res in results], dtype=torch.float64
+                )
+                aggregate.write(
+                    {
+                        "step": step,
+                        "num_seeds": n,
+                        "success_rate_mean": float(success.mean()),
+                        "success_rate_std": _std(success),
+                        "feedback_rate_mean": float(feedback_rate.mean()),
+                        "feedback_rate_std": _std(feedback_rate),
+                        "wall_time": wall,
+                    }
+                )
+                last = {
+                    "success_rate": float(success.mean()),
+                    "success_rate_std": _std(success),
+                    "per_seed": {s: res for s, res in zip(seeds, results)},
+                }
+                interval_steps = 0
+                interval_corrections.zero_()
+            if cfg.checkpoint and (step % interval == 0 or step == total or stop.requested):
+                save_checkpoint(
+                    run_dir / VECTORIZED_CHECKPOINT,
+                    {
+                        "updater": updater.state_dict(),
+                        "teacher": run.teacher.state_dict(),
+                        "step": step,
+                        "episode": episode.clone(),
+                        "seeds": seeds,
+                    },
+                    {**run.meta, "num_seeds": n},
+                )
+            pbar.update(1)
+            if step % 50 == 0 or step == total:
+                pbar.set_postfix(
+                    success=f"{last['success_rate']:.0%}",
+                    feedback=f"{run.teacher.feedback_rate:.0%}",
+                    buffer=f"{int(updater.buffer.lengths().float().mean())}/{cfg.buffer_size}",
+                    refresh=False,
+                )
+            if stop.requested:
+                break
+    finally:
+        stop.restore()
+        pbar.close()
+        steps.shutdown()
+        summary.close()
+        aggregate.close()
+        run.close()
+        save_run_models(run, run_dir)
+        for logger_list in loggers:
+            finish(logger_list)
+    if stop.requested:
+        stop.exit(run_dir, step, saved=bool(cfg.checkpoint))
+    return last

@@ -1,0 +1,245 @@
+"""Many seeds from the training config: the stacked run, its steps, its checkpoint.
+
+The pieces ``recipes/train.py num_seeds=N`` trains with (its loop, logging and
+evaluation live in the recipe, ``recipes/_many_seeds.py``):
+
+* :func:`build_vectorized_run`: the ``N`` seeded envs (a TorchRL ``SerialEnv``
+  or ``ParallelEnv``) with the teacher transform, the stacked networks, buffers
+  and :class:`~torchrl_coach.trainers.vectorized.VectorizedCoachUpdater`; run
+  ``r`` is the single run of ``seed + r``.
+* :class:`VectorizedSteps`: the time steps of the ``N`` runs, each with its
+  updates made, in one process or (``overlap=True``) with the envs and their
+  oracles in a worker process. For one run,
+  :class:`~torchrl_coach.runs.experiment.TrainingSteps` does the same.
+* :func:`save_run_models`, :func:`restore_vectorized_state`: per-seed
+  ``models.pt`` and the stacked checkpoint.
+
+**Overlap.** With ``overlap=True`` the ``N`` envs and their oracles step in a
+child process (:class:`~torchrl_coach.envs.env_worker.EnvWorker`, the one-run
+worker: it steps whatever env its factory makes, here the same ``SerialEnv``)
+while this process makes the stacked updates of the same step. The argument of
+:mod:`torchrl_coach.envs.env_worker` holds run by run: the updates of step
+``t`` read only ``s_t``, ``a_t`` and ``h_t``, the envs' step ``t`` reads only
+``a_t``. The teacher still judges every step here (its random streams and its
+step count stay in this process, checkpointed with the run); only the oracles'
+actions come from the worker, computed by the same oracle on the same states.
+The result is the same bit for bit (``tests/test_vectorized_steps.py``). With a
+free second core a step costs about the larger of the two halves instead of
+their sum; on a machine whose cores are all busy it only adds the exchange
+(``benchmarks/bench_seeds.py`` times both beside the bare loop).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import DictConfig
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule
+from torchrl._utils import timeit
+from torchrl.envs import EnvBase, ParallelEnv, SerialEnv, TransformedEnv
+
+from torchrl_coach.data.stacked import StackedCorrectionBuffer, sampling_generator
+from torchrl_coach.envs import make_env
+from torchrl_coach.envs.env_worker import EnvWorker, overlapped_steps
+from torchrl_coach.envs.transforms.teacher import TeacherTransform
+from torchrl_coach.modules.models import make_human_model, make_policy
+from torchrl_coach.runs.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from torchrl_coach.runs.experiment import (
+    EVAL_SEED_OFFSET,
+    _error_magnitude,
+    env_kwargs,
+    make_base_env,
+    make_simulated_teacher,
+    run_meta,
+    validate_config,
+)
+from torchrl_coach.teachers.simulated import SimulatedTeacher
+from torchrl_coach.trainers.updater import check_method
+from torchrl_coach.trainers.vectorized import VectorizedCoachUpdater
+
+
+@dataclass
+class VectorizedRun:
+    """Everything ``R`` training runs are made of; run ``r`` trains with ``seeds[r]``."""
+
+    seeds: list[int]
+    env: TransformedEnv
+    eval_envs: list[EnvBase]
+    teacher: Any
+    updater: VectorizedCoachUpdater
+    meta: dict[str, Any]
+    #: makes another copy of ``env``'s base env (the N seeded envs); picklable
+    env_factory: partial | None = None
+
+    def close(self) -> None:
+        """Closes the envs, keeping this process' torch thread count.
+
+        TorchRL's batched envs raise the thread count when they close (they
+        hand their workers' threads back); on a small, busy machine two
+        threads on batch-20 products run several times slower than one.
+        """
+        threads = torch.get_num_threads()
+        # a batched env starts lazily: with overlap=true this one never started
+        self.env.close(raise_if_closed=False)
+        torch.set_num_threads(threads)
+
+
+def run_seeds(cfg: DictConfig) -> list[int]:
+    """``seed, seed + 1, ..., seed + num_seeds - 1``."""
+    return [int(cfg.seed) + k for k in range(int(cfg.get("num_seeds", 1)))]
+
+
+def build_vectorized_run(cfg: DictConfig) -> VectorizedRun:
+    """The batched env (with its teacher), stacked networks, buffers and updater.
+
+    Run ``r`` is the single run of ``recipes/train.py seed=seeds[r]``: its env
+    and eval env are seeded the same way, its networks are initialised from
+    ``torch.manual_seed(seeds[r])`` as ``build_run`` does, its teacher stream
+    is seeded with ``seeds[r]`` and its buffer samples from a generator left
+    where the single run's global RNG is when training starts.
+    """
+    validate_config(cfg)
+    seeds = run_seeds(cfg)
+    method = check_method(cfg.method.name)
+    make = [partial(make_env, cfg.env.name, seed=s, **env_kwargs(cfg)) for s in seeds]
+    batched = ParallelEnv if cfg.get("batched_env", "serial") == "parallel" else SerialEnv
+    env_factory = partial(batched, len(seeds), make)  # batched_env: checked by validate_config
+    base = env_factory()
+    teacher = make_simulated_teacher(cfg, seeds)
+    env = TransformedEnv(base, TeacherTransform(teacher))
+    eval_envs = [make_base_env(cfg, s + EVAL_SEED_OFFSET) for s in seeds]
+    action_spec = env.action_spec_unbatched
+    observation_dim = env.observation_spec_unbatched["observation"].shape[-1]
+    action_dim = action_spec.shape[-1]
+
+    policies: list[TensorDictModule] = []
+    human_models: list[TensorDictModule] = []
+
+    def networks() -> None:  # what build_run draws from the global RNG, in its order
+        policies.append(make_policy(observation_dim, action_dim, num_cells=cfg.policy_cells))
+        if method == "bd_coach":
+            human_models.append(
+                make_human_model(observation_dim, action_dim, num_cells=cfg.human_model_cells)
+            )
+
+    generators = [sampling_generator(s, networks) for s in seeds]
+    buffer = StackedCorrectionBuffer(
+        len(seeds), int(cfg.buffer_size), batch_size=int(cfg.batch_size), generators=generators
+    )
+    updater = VectorizedCoachUpdater(
+        method,
+        policies=policies,
+        human_models=human_models or None,
+        buffer=buffer,
+        error_magnitude=_error_magnitude(cfg.error_magnitude),
+        action_spec=action_spec,
+        buffer_sampling_rate=int(cfg.buffer_sampling_rate),
+        policy_lr=float(cfg.policy_lr),
+        human_model_lr=float(cfg.human_model_lr),
+    )
+    return VectorizedRun(
+        seeds=seeds,
+        env=env,
+        eval_envs=eval_envs,
+        teacher=teacher,
+        updater=updater,
+        meta=run_meta(cfg, observation_dim, action_dim),
+        env_factory=env_factory,
+    )
+
+
+def save_run_models(run: VectorizedRun, run_dir: str | Path) -> list[Path]:
+    """``<run_dir>/seed_<seed>/models.pt`` per run, loadable by ``experiment.load_policy``."""
+    paths = []
+    for r, seed in enumerate(run.seeds):
+        payload = {"policy": run.updater.policy_module(r).state_dict()}
+        human_model = run.updater.human_model_module(r)
+        if human_model is not None:
+            payload["human_model"] = human_model.state_dict()
+        paths.append(
+            save_checkpoint(Path(run_dir) / f"seed_{seed}" / "models.pt", payload, run.meta)
+        )
+    return paths
+
+
+VECTORIZED_CHECKPOINT = "checkpoint.pt"
+
+
+def restore_vectorized_state(run: VectorizedRun, run_dir: str | Path) -> tuple[int, torch.Tensor]:
+    """Loads the checkpoint the many-seeds recipe writes into ``run``: ``(step, episodes)``.
+
+    Refuses (``CheckpointError``) a checkpoint of another task, method,
+    observation, network size, number of seeds or first seed.
+    """
+    n = len(run.seeds)
+    payload, _ = load_checkpoint(
+        Path(run_dir) / VECTORIZED_CHECKPOINT, expected_meta={**run.meta, "num_seeds": n}
+    )
+    if list(payload["seeds"]) != run.seeds:
+        raise CheckpointError(
+            f"checkpoint holds seeds {list(payload['seeds'])}, this run trains {run.seeds}; "
+            "refusing to resume."
+        )
+    run.updater.load_state_dict(payload["updater"])
+    run.teacher.load_state_dict(payload["teacher"])
+    return int(payload["step"]), payload["episode"].clone()
+
+
+class VectorizedSteps:
+    """``total_steps`` steps of every run of ``run``; yields ``(transition, info)``.
+
+    ``transition`` holds one row per run (``s_t``, ``a_t``, and at ``"next"``
+    the feedback ``h_t`` and what the envs returned); ``info`` is
+    :meth:`~torchrl_coach.trainers.vectorized.VectorizedCoachUpdater.step`'s answer.
+    Each transition is valid until the next one is asked for.
+
+    Args:
+        run: a :class:`VectorizedRun`.
+        total_steps: steps of each run.
+        overlap: step the envs and oracles in a child process (see the module).
+    """
+
+    def __init__(self, run: VectorizedRun, total_steps: int, *, overlap: bool = False) -> None:
+        self.worker: EnvWorker | None = None
+        if overlap:
+            if not isinstance(run.teacher, SimulatedTeacher):
+                raise ValueError("overlap=true with num_seeds > 1 needs the simulated teacher.")
+            self.worker = EnvWorker(
+                run.env_factory, run.env.base_env.fake_tensordict(), oracle=run.teacher.oracle
+            )
+            self._steps = overlapped_steps(
+                self.worker, run.updater.policy, run.teacher, run.updater.step, total_steps
+            )
+        else:
+            self._steps = _serial_steps(run, int(total_steps))
+
+    def __iter__(self) -> Iterator[tuple[TensorDictBase, dict[str, Any]]]:
+        return iter(self._steps)
+
+    def shutdown(self) -> None:
+        self._steps.close()
+        if self.worker is not None:
+            self.worker.close()
+
+
+def _serial_steps(
+    run: VectorizedRun, total_steps: int
+) -> Iterator[tuple[TensorDictBase, dict[str, Any]]]:
+    updater, env = run.updater, run.env
+    td = env.reset()
+    for _ in range(total_steps):
+        # Run r's policy acts in env r; then each env steps (and, where its episode
+        # ended, resets on its own) and the teacher judges the step.
+        with timeit("vec/act"):
+            td = updater.policy(td)
+        with timeit("vec/env"):
+            data, td = env.step_and_maybe_reset(td)
+        with timeit("vec/update"):
+            info = updater.step(data)
+        yield data, info

@@ -1,0 +1,346 @@
+"""Many independent D-COACH / BD-COACH runs in one process, updated together.
+
+A single run is small (two MLPs, mini-batches of 20): most of its time goes to
+Python and framework overhead. Here ``R`` runs (one per seed) are stacked
+along a leading run dimension and every update is one batched call for all
+the runs that make it:
+
+* :class:`StackedMLP`: ``R`` copies of a TorchRL ``MLP``, their parameters
+  stacked with :meth:`TensorDict.from_modules`, evaluated with batched matrix
+  products (the batched formulation of ``vmap`` over the runs). Weights are
+  kept transposed, ``(R, in, out)``, so that their gradients come out of the
+  backward pass already in the parameters' layout; with the ``(out, in)``
+  layout, autograd copies every weight gradient once more.
+* :class:`MaskedAdam` (``masked_adam.py``): PyTorch's fused Adam applied only
+  to the runs that update at a step.
+* :class:`StackedCorrectionBuffer`: one first-in-first-out corrections buffer
+  per run with its own uniform sampler, whose random stream reproduces what
+  the single run's global RNG draws.
+* :class:`VectorizedCoachUpdater`: the schedule of
+  :func:`~torchrl_coach.trainers.updater.plan_step` (elementwise over the runs) and the
+  loss functions the single run's losses call (:func:`corrective_policy_loss`,
+  :func:`policy_loss_from_human_model`, :func:`human_model_loss`, reduced per
+  run), applied to the runs that update; the others are left exactly as they
+  are, optimizer state included.
+
+:func:`~torchrl_coach.runs.many_seeds.build_vectorized_run` makes such a stack
+from the training config, and ``recipes/train.py num_seeds=16`` trains it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from functools import partial
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule
+from tensordict.utils import NestedKey
+from torchrl._utils import timeit
+from torchrl.data import TensorSpec
+
+from torchrl_coach.data.buffer import CORRECTION_KEYS
+from torchrl_coach.data.stacked import StackedCorrectionBuffer
+from torchrl_coach.envs.transforms.teacher import has_feedback
+from torchrl_coach.modules.stacked import StackedMLP, StackedPolicy
+from torchrl_coach.objectives.corrective import (
+    CorrectivePolicyLoss,
+    corrective_policy_loss,
+    policy_loss_from_human_model,
+)
+from torchrl_coach.objectives.human_model import human_model_loss
+from torchrl_coach.trainers.masked_adam import MaskedAdam
+from torchrl_coach.trainers.updater import (
+    check_keys,
+    check_method,
+    check_update_settings,
+    plan_step,
+)
+
+
+class VectorizedCoachUpdater:
+    """D-COACH / BD-COACH for ``R`` independent runs, one time step of all of them at a time.
+
+    Per run this is :class:`~torchrl_coach.trainers.updater.CoachUpdater`: the same
+    schedule (:func:`~torchrl_coach.trainers.updater.plan_step`, evaluated per run), the
+    same order of updates at a step (single update, D-COACH's batch update
+    before the append, append, batch update), the same losses and one Adam
+    step per update. Runs are stacked, never mixed: each has its own
+    networks, optimizer state, buffer and sampling stream. A run that makes no
+    update at a step is not touched at all.
+
+    Args:
+        method: ``"d_coach"`` or ``"bd_coach"``.
+        policies: one policy per run (their initial parameters are copied).
+        buffer: the runs' corrections buffers.
+        error_magnitude: ``e``, scalar or one value per action dimension.
+        action_spec: bounds of the corrected actions (a single run's action spec).
+        human_models: one human model per run, required for BD-COACH.
+        buffer_sampling_rate, policy_lr, human_model_lr, observation_key,
+            action_key, feedback_key: as in ``CoachUpdater``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_coach import make_human_model, make_policy
+        >>> from torchrl_coach.trainers.vectorized import (
+        ...     StackedCorrectionBuffer, VectorizedCoachUpdater)
+        >>> updater = VectorizedCoachUpdater(
+        ...     "bd_coach", policies=[make_policy(6, 4) for _ in range(3)],
+        ...     human_models=[make_human_model(6, 4) for _ in range(3)],
+        ...     buffer=StackedCorrectionBuffer(3, 100, batch_size=1), error_magnitude=0.1)
+        >>> step = TensorDict(observation=torch.randn(3, 6), action=torch.zeros(3, 4),
+        ...                   batch_size=[3])
+        >>> step["next", "feedback"] = torch.tensor([[1.0, 0, 0, 0], [0, 0, 0, 0], [0, 0, 0, 1]])
+        >>> updater.step(step)["human_model_update"].tolist()
+        [True, False, True]
+    """
+
+    def __init__(
+        self,
+        method: str,
+        *,
+        policies: Sequence[TensorDictModule],
+        buffer: StackedCorrectionBuffer,
+        error_magnitude: float | torch.Tensor | list[float],
+        action_spec: TensorSpec | None = None,
+        human_models: Sequence[TensorDictModule] | None = None,
+        buffer_sampling_rate: int = 10,
+        policy_lr: float = 1e-3,
+        human_model_lr: float = 1e-3,
+        observation_key: NestedKey = "observation",
+        action_key: NestedKey = "action",
+        feedback_key: NestedKey = "feedback",
+    ) -> None:
+        self.method = check_method(method)
+        self.num_runs = len(policies)
+        if self.method == "bd_coach" and (human_models is None or not human_models):
+            raise ValueError("method='bd_coach' needs human_models (H(s, a), one per run).")
+        if human_models is not None and len(human_models) != self.num_runs:
+            raise ValueError(f"{len(human_models)} human models for {self.num_runs} policies.")
+        if buffer.num_runs != self.num_runs:
+            raise ValueError(f"the buffer holds {buffer.num_runs} runs, not {self.num_runs}.")
+        check_update_settings(buffer_sampling_rate, policy_lr, human_model_lr)
+        # The single run's loss validates e and the bounds and holds them as tensors.
+        bounds = CorrectivePolicyLoss(
+            policies[0], error_magnitude=error_magnitude, action_spec=action_spec, functional=False
+        )
+        self._bounds = {  # the keywords of the losses' functions, reduced per run
+            "error_magnitude": bounds.error_magnitude,
+            "low": bounds.action_low,
+            "high": bounds.action_high,
+            "run_dims": 1,
+        }
+        self.buffer = buffer
+        self.b = buffer_sampling_rate
+        self.observation_key, self.action_key, self.feedback_key = check_keys(
+            policies[0],
+            human_models[0] if self.method == "bd_coach" else None,
+            observation_key=observation_key,
+            action_key=action_key,
+            feedback_key=feedback_key,
+        )
+        self._next_feedback_key = ("next", self.feedback_key)
+        self.policy_net = StackedMLP(policies)
+        self.policy = StackedPolicy(self.policy_net)
+        self.policy_optimizer = MaskedAdam(self.policy_net.params, lr=policy_lr)
+        self.human_model_net: StackedMLP | None = None
+        self.human_model_optimizer: MaskedAdam | None = None
+        if self.method == "bd_coach":
+            self.human_model_net = StackedMLP(human_models)
+            self.human_model_optimizer = MaskedAdam(self.human_model_net.params, lr=human_model_lr)
+        self.t = 0
+        zeros = partial(torch.zeros, self.num_runs, dtype=torch.long)
+        self.counts = {k: zeros() for k in ("single", "human_model", "policy_batch", "corrections")}
+        self._loss_sums: dict[str, torch.Tensor] = {}
+        self._loss_counts: dict[str, torch.Tensor] = {}
+
+    @property
+    def batch_size(self) -> int:
+        return self.buffer.batch_size
+
+    # --- the schedule ------------------------------------------------------------------
+    def step(self, transition: TensorDictBase) -> dict[str, torch.Tensor]:
+        """Applies the algorithm to time step ``t`` of every run (``transition`` has ``R`` rows)."""
+        if transition.batch_size != (self.num_runs,):
+            raise ValueError(
+                f"VectorizedCoachUpdater.step takes one time step of each of the {self.num_runs} "
+                f"runs, got batch size {tuple(transition.batch_size)}."
+            )
+        self.t += 1
+        feedback = transition.get(self._next_feedback_key)
+        corrected = has_feedback(feedback)
+        self.counts["corrections"] += corrected
+        plan = plan_step(
+            self.method, self.t, corrected, self.buffer.lengths(), self.batch_size, self.b
+        )
+        single = plan.single_update.nonzero().squeeze(-1)
+        before = plan.batch_before_append.nonzero().squeeze(-1)
+        append = plan.append.nonzero().squeeze(-1)
+        batch = plan.batch_update.nonzero().squeeze(-1)
+        correction = {
+            "observation": transition.get(self.observation_key),
+            "action": transition.get(self.action_key),
+            "feedback": feedback,
+        }
+        if len(single):
+            with timeit("vec/single_update"):
+                self._single_update(single, correction)
+        if len(before):
+            with timeit("vec/batch_update"):
+                self._batch_update(before)
+        if len(append):
+            with timeit("vec/append"):
+                self.buffer.add(append, {k: v[append] for k, v in correction.items()})
+        if len(batch):
+            with timeit("vec/batch_update"):
+                self._batch_update(batch)
+        return {
+            "corrected": corrected,
+            "single_update": plan.single_update,
+            "human_model_update": plan.batch_update & (self.method == "bd_coach"),
+            "policy_batch_update": plan.batch_before_append.long() + plan.batch_update.long(),
+        }
+
+    # --- the updates -------------------------------------------------------------------
+    def _record(self, name: str, runs: torch.Tensor, loss: torch.Tensor) -> None:
+        if name not in self._loss_sums:
+            self._loss_sums[name] = torch.zeros(self.num_runs)
+            self._loss_counts[name] = torch.zeros(self.num_runs, dtype=torch.long)
+        self._loss_sums[name].index_add_(0, runs, loss.detach())
+        self._loss_counts[name].index_add_(0, runs, torch.ones_like(runs))
+
+    def _dense(self, runs: torch.Tensor) -> bool:
+        """Whether an update of ``runs`` computes every run, the others on padding.
+
+        Gathering the updating runs' parameters (``index_select``) copies them,
+        which for the (512, 512) human models costs about as much as a forward
+        pass; where at least half the runs update, computing the others on zero
+        inputs and discarding their gradients is cheaper. Each run's arithmetic
+        is the same either way (a batched product computes each run's matrix on
+        its own), and only the runs in ``runs`` are stepped.
+        """
+        return 2 * len(runs) >= self.num_runs
+
+    def _pad(self, runs: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
+        """``values`` of ``runs`` at their rows of an ``(R, ...)`` tensor, zeros elsewhere."""
+        if len(runs) == self.num_runs:
+            return values
+        return values.new_zeros((self.num_runs, *values.shape[1:])).index_copy_(0, runs, values)
+
+    def _optimize(
+        self,
+        name: str,
+        runs: torch.Tensor,
+        inputs: Sequence[torch.Tensor],
+        loss_of: Callable,
+        dense: bool = False,
+    ) -> None:
+        """One Adam step for ``runs`` on ``loss_of(net(inputs))`` (one loss per run), of the
+        human models for ``"loss_human_model"``, else of the policies. ``dense``: the
+        inputs hold every run's rows (see :meth:`_dense`), else those of ``runs``."""
+        net, optimizer = (
+            (self.human_model_net, self.human_model_optimizer)
+            if name == "loss_human_model"
+            else (self.policy_net, self.policy_optimizer)
+        )
+        leaves = net.leaves(None if dense else runs)
+        loss = loss_of(net(leaves, *inputs))
+        # Runs do not share parameters: the gradient of the sum is each run's own.
+        grads = torch.autograd.grad(loss.sum(), leaves)
+        optimizer.step(runs, grads, stacked=dense)
+        if dense and len(runs) != self.num_runs:
+            loss = loss.index_select(0, runs)
+        self._record(name, runs, loss)
+
+    def _corrective_loss(self, action: torch.Tensor, feedback: torch.Tensor) -> Callable:
+        """The policy's loss onto ``clip(a + e h)``, per run."""
+        return partial(corrective_policy_loss, action=action, feedback=feedback, **self._bounds)
+
+    def _single_update(self, runs: torch.Tensor, step: Mapping[str, torch.Tensor]) -> None:
+        """The single update of ``runs`` on their rows of ``step`` (every run's ``s, a, h``)."""
+        dense = self._dense(runs)  # dense: the other runs' rows are the padding
+        obs, action, feedback = (
+            (step[k] if dense else step[k][runs]).unsqueeze(-2) for k in CORRECTION_KEYS
+        )
+        loss_of = self._corrective_loss(action, feedback)
+        self._optimize("loss_single_update", runs, [obs], loss_of, dense)
+        self.counts["single"][runs] += 1
+
+    def _batch_update(self, runs: torch.Tensor) -> None:
+        with timeit("vec/sample"):
+            batch = self.buffer.sample(runs)
+        dense = self._dense(runs)
+        obs, action, feedback = (
+            self._pad(runs, batch[k]) if dense else batch[k] for k in CORRECTION_KEYS
+        )
+        if self.human_model_net is None:  # D-COACH: regress onto the stored clip(a + e h)
+            loss_of = self._corrective_loss(action, feedback)
+            self._optimize("loss_batch_update", runs, [obs], loss_of, dense)
+            self.counts["policy_batch"][runs] += 1
+            return
+        with timeit("vec/human_model_update"):
+            loss_of = partial(human_model_loss, feedback=feedback, run_dims=1)
+            self._optimize("loss_human_model", runs, [obs, action], loss_of, dense)
+        self.counts["human_model"][runs] += 1
+        # The same replayed states, labelled by the freshly updated human models.
+        net = self.human_model_net
+        params = net.params if dense else [p.index_select(0, runs) for p in net.params]
+        human_model = partial(net, params, obs)
+        with timeit("vec/policy_batch_update"):
+            loss_of = partial(policy_loss_from_human_model, human_model=human_model, **self._bounds)
+            self._optimize("loss_batch_update", runs, [obs], loss_of, dense)
+        self.counts["policy_batch"][runs] += 1
+
+    # --- reporting and checkpoints -------------------------------------------------------
+    def pop_losses(self) -> dict[str, torch.Tensor]:
+        """Per-run mean of each loss since the last call, ``(R,)`` (NaN: no such update)."""
+        out = {
+            k: v / self._loss_counts[k].clamp_min(1)
+            + torch.where(self._loss_counts[k] > 0, 0.0, math.nan)
+            for k, v in self._loss_sums.items()
+        }
+        self._loss_sums.clear()
+        self._loss_counts.clear()
+        return out
+
+    def policy_module(self, run: int) -> TensorDictModule:
+        """Run ``run``'s policy as a stand-alone module (evaluation, saving)."""
+        return self.policy_net.module(run)
+
+    def human_model_module(self, run: int) -> TensorDictModule | None:
+        return None if self.human_model_net is None else self.human_model_net.module(run)
+
+    def state_dict(self) -> dict[str, Any]:
+        """Stacked networks, optimizers, counters and buffers of all runs."""
+        state = {
+            "method": self.method,
+            "t": self.t,
+            "counts": {k: v.clone() for k, v in self.counts.items()},
+            "policy": [p.clone() for p in self.policy_net.params],
+            "policy_optimizer": self.policy_optimizer.state_dict(),
+            "buffer": self.buffer.state_dict(),
+        }
+        if self.human_model_net is not None:
+            state["human_model"] = [p.clone() for p in self.human_model_net.params]
+            state["human_model_optimizer"] = self.human_model_optimizer.state_dict()
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if state.get("method") != self.method:
+            raise ValueError(
+                f"checkpoint is for method {state.get('method')!r}, this updater runs {self.method!r}."
+            )
+        # In place: the optimizers hold views of these tensors.
+        for dst, src in zip(self.policy_net.params, state["policy"], strict=True):
+            dst.copy_(src)
+        self.policy_optimizer.load_state_dict(state["policy_optimizer"])
+        if self.human_model_net is not None:
+            for dst, src in zip(self.human_model_net.params, state["human_model"], strict=True):
+                dst.copy_(src)
+            self.human_model_optimizer.load_state_dict(state["human_model_optimizer"])
+        self.buffer.load_state_dict(state["buffer"])
+        self.t = int(state["t"])
+        self.counts = {k: v.clone() for k, v in state["counts"].items()}
