@@ -3,9 +3,9 @@
     python benchmarks/bench_scaling.py                          # N = 1, 4, 16, 20, 64
     python benchmarks/bench_scaling.py --seeds 1 4 --steps 100 --out /tmp/scaling
 
-Each (N, phase) runs in a fresh process, so that its peak resident memory
-(``ru_maxrss``; with ``overlap`` the env worker's is added) is its own. The
-phases are ``bench_seeds.py``'s: ``bare`` (the N envs and the teacher, random
+Each N runs in a fresh process, its phases one after the other, so that the
+first phase's peak resident memory (``ru_maxrss``; with ``overlap`` the env
+worker's is added) is its own. The phases are ``bench_seeds.py``'s: ``bare`` (the N envs and the teacher, random
 actions), ``train`` (one process) and ``overlap`` (the envs and oracles in a
 worker). Training starts from scratch, where the thesis' teacher corrects
 most steps: the most expensive stretch of a run. Writes ``<out>.csv`` (one row
@@ -27,32 +27,38 @@ import warnings
 PHASES = ("bare", "train", "overlap")
 
 
-def measure(n: int, phase: str, steps: int, method: str, overrides: list[str]) -> dict:
-    """Runs in the child: one phase at N seeds; returns its timing and peak memory."""
+def measure(n: int, phases: list[str], steps: int, method: str, overrides: list[str]) -> list:
+    """Runs in the child: the phases at N seeds, one after the other; their timings, and
+    the peak memory of the first (a later phase's peak would include the earlier ones)."""
     warnings.filterwarnings("ignore")
     import torch
 
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     from bench_seeds import bare, config, train
 
-    torch.set_num_threads(1)
-    cfg = config(f"method={method}", f"num_seeds={n}", "seed=0", *overrides)
-    if phase == "bare":
-        seconds = bare(cfg, steps)
-    else:
-        seconds, _ = train(cfg, steps, overlap=phase == "overlap")
-    peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    peak_kb += resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss  # the env worker
-    return {
-        "num_seeds": n,
-        "phase": phase,
-        "steps": steps,
-        "ms_per_step": 1e3 * seconds / steps,
-        "ms_per_seed_step": 1e3 * seconds / (steps * n),
-        "seed_steps_per_s": steps * n / seconds,
-        "peak_memory_mb": peak_kb / 1024,
-        "load_avg": os.getloadavg()[0],
-    }
+    rows = []
+    for phase in phases:
+        torch.set_num_threads(1)
+        cfg = config(f"method={method}", f"num_seeds={n}", "seed=0", *overrides)
+        if phase == "bare":
+            seconds = bare(cfg, steps)
+        else:
+            seconds, _ = train(cfg, steps, overlap=phase == "overlap")
+        peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        peak_kb += resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss  # the env worker
+        rows.append(
+            {
+                "num_seeds": n,
+                "phase": phase,
+                "steps": steps,
+                "ms_per_step": 1e3 * seconds / steps,
+                "ms_per_seed_step": 1e3 * seconds / (steps * n),
+                "seed_steps_per_s": steps * n / seconds,
+                "peak_memory_mb": peak_kb / 1024 if not rows else float("nan"),
+                "load_avg": os.getloadavg()[0],
+            }
+        )
+    return rows
 
 
 def plot(rows: list[dict], path: str) -> None:
@@ -86,37 +92,45 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[1, 4, 16, 20, 64])
     parser.add_argument("--steps", type=int, default=300, help="steps per seed")
     parser.add_argument("--method", default="bd_coach")
-    parser.add_argument("--phases", nargs="+", default=list(PHASES), choices=PHASES)
+    parser.add_argument(
+        "--phases",
+        nargs="+",
+        default=["train", "bare"],
+        choices=PHASES,
+        help="in one process per N, in this order; the first one's peak memory is measured",
+    )
     parser.add_argument("--set", nargs="*", default=[], help="config overrides")
     parser.add_argument("--out", default=os.path.join("docs", "scaling"))
-    parser.add_argument("--child", nargs=2, metavar=("N", "PHASE"), help=argparse.SUPPRESS)
+    parser.add_argument("--child", type=int, metavar="N", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
-        result = measure(int(args.child[0]), args.child[1], args.steps, args.method, args.set)
+        result = measure(args.child, args.phases, args.steps, args.method, args.set)
         print("RESULT " + json.dumps(result))
         return
     rows = []
     print(f"method {args.method}, {args.steps} steps per seed, load avg {os.getloadavg()}")
+    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
     for n in args.seeds:
-        for phase in args.phases:
-            cmd = [sys.executable, os.path.abspath(__file__), "--child", str(n), phase]
-            cmd += ["--steps", str(args.steps), "--method", args.method, "--set", *args.set]
-            out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
-            row = json.loads(next(x for x in out.splitlines() if x.startswith("RESULT "))[7:])
+        cmd = [sys.executable, os.path.abspath(__file__), "--child", str(n), "--phases"]
+        cmd += [*args.phases, "--steps", str(args.steps), "--method", args.method]
+        cmd += ["--set", *args.set]
+        out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
+        found = json.loads(next(x for x in out.splitlines() if x.startswith("RESULT "))[7:])
+        for row in found:
             rows.append(row)
             print(
-                f"N={n:3d} {phase:8s} {row['ms_per_step']:8.2f} ms/step "
+                f"N={n:3d} {row['phase']:8s} {row['ms_per_step']:8.2f} ms/step "
                 f"{row['ms_per_seed_step']:6.3f} ms/seed-step "
                 f"{row['seed_steps_per_s']:7.0f} seed-steps/s  peak {row['peak_memory_mb']:7.0f} MB"
                 f"  load {row['load_avg']:.1f}",
                 flush=True,
             )
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    with open(args.out + ".csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
-    plot(rows, args.out + ".png")
+        # after each N: a run cut short keeps what it measured
+        with open(args.out + ".csv", "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
+        plot(rows, args.out + ".png")
     print(f"wrote {args.out}.csv and {args.out}.png")
 
 
