@@ -1,9 +1,11 @@
 """Success against time steps and against the teacher's effort, with 95 % bootstrap intervals.
 
     python recipes/compare.py runs20/ --out results/baselines_plate_slide
+    python recipes/compare.py --grid results/grid/fig5_1 --out results/grid/fig5_1/fig5_1
 
 Finds the runs under the folders as ``recipes/plot.py`` does (grouped by task, method and
-condition) and writes, per group:
+condition), or with ``--grid`` the grid cells published under them (their ``<cell>_seeds.csv``,
+see ``torchrl_coach/runs/grid.py``), and writes, per group:
 
 * ``<out>_steps.csv``: at each evaluation step, the mean success rate across seeds and
   its 95 % bootstrap interval (percentile, ``--resamples`` resamples of the seeds);
@@ -30,9 +32,18 @@ import matplotlib
 matplotlib.use("Agg")  # files only: no display needed
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
+from matplotlib.ticker import FuncFormatter, NullFormatter  # noqa: E402
 from plot import LABEL, STYLE, finish_panel, save_figure, selected_runs  # noqa: E402
 
-from torchrl_coach.runs.results import Group, find_runs, group_of, run_config, scalars  # noqa: E402
+from torchrl_coach.runs.results import (  # noqa: E402
+    Group,
+    SeedCurve,
+    find_runs,
+    group_of,
+    published_seed_curves,
+    run_config,
+    scalars,
+)
 
 EFFORT_LEVELS = (500, 1000, 2000, 3000, 5000, 7500, 10000, 15000, 20000, 30000, 50000, 75000)
 
@@ -50,7 +61,7 @@ def bootstrap_interval(
     return float(x.mean()), float(low), float(high)
 
 
-def per_seed_curves(runs: list[Path]) -> dict[Group, list[list[tuple[int, float, float]]]]:
+def per_seed_curves(runs: list[Path]) -> dict[Group, list[SeedCurve]]:
     """Per group, per seed: ``(step, cumulative effort, success)`` at each evaluation."""
     out: dict[Group, list] = defaultdict(list)
     for run in runs:
@@ -75,6 +86,9 @@ def first_reach(curve: list[tuple[int, float, float]], threshold: float):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("roots", nargs="+", type=Path, help="folders holding run folders")
+    parser.add_argument(
+        "--grid", action="store_true", help="the roots hold published grid cells (results/grid)"
+    )
     parser.add_argument("--out", type=Path, default=Path("figures/compare"))
     parser.add_argument(
         "--select", action="append", default=[], metavar="KEY=VALUE[,...]", help="as in plot.py"
@@ -87,8 +101,14 @@ def main() -> None:
         parser.error(f"--resamples must be >= 1, got {args.resamples}.")
     if not 0.0 < args.threshold <= 1.0:
         parser.error(f"--threshold must lie in (0, 1], got {args.threshold}.")
-    runs = selected_runs(parser, find_runs(args.roots), args.select, args.roots)
-    curves = per_seed_curves(runs)
+    if args.grid:
+        if args.select:
+            parser.error("--select chooses run folders; with --grid give the cells' folders")
+        curves = published_seed_curves(args.roots)
+    else:
+        curves = per_seed_curves(
+            selected_runs(parser, find_runs(args.roots), args.select, args.roots)
+        )
     if not curves:
         parser.error(f"no evaluated runs under {args.roots}")
     g = torch.Generator().manual_seed(args.seed)
@@ -146,6 +166,9 @@ def main() -> None:
 
 def draw(steps_rows: list[dict], effort_rows: list[dict], out: Path) -> None:
     tasks = sorted({r["task"] for r in steps_rows})
+    # as plot.py: one colour per condition, one line style per method
+    conditions = sorted({r["condition"] for r in steps_rows})
+    colour = {c: f"C{i % 10}" for i, c in enumerate(conditions)}
     fig, axes = plt.subplots(2, len(tasks), figsize=(5 * len(tasks), 7), squeeze=False)
     for column, task in enumerate(tasks):
         for row, (rows, x, xlabel) in enumerate(
@@ -163,11 +186,13 @@ def draw(steps_rows: list[dict], effort_rows: list[dict], out: Path) -> None:
                     if (r["task"], r["method"], r["condition"]) == (task, method, condition)
                 ]
                 xs = [p[x] for p in pts]
+                seeds = max(p["seeds"] for p in pts)
                 (line,) = ax.plot(
                     xs,
                     [100 * p["mean"] for p in pts],
                     STYLE.get(method, "--"),
-                    label=f"{LABEL.get(method, method)} ({max(p['seeds'] for p in pts)} seeds)",
+                    color=colour[condition],
+                    label=f"{LABEL.get(method, method)} ({condition}; {seeds} seeds)",
                 )
                 ax.fill_between(
                     xs,
@@ -179,6 +204,12 @@ def draw(steps_rows: list[dict], effort_rows: list[dict], out: Path) -> None:
                 )
             if x == "effort":
                 ax.set_xscale("log")
+                # plain numbers at a few round efforts; minor labels would overlap
+                ax.set_xticks(
+                    [t for t in (300, 1000, 3000, 10000, 30000) if t <= EFFORT_LEVELS[-1]]
+                )
+                ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+                ax.xaxis.set_minor_formatter(NullFormatter())
             finish_panel(ax, task, xlabel, "success rate (%), 95 % bootstrap band")
     save_figure(fig, out)
 

@@ -74,6 +74,15 @@ def test_grid_publishes_each_cell_and_skips_finished_ones(tmp_path):
         assert rows(published / f"{cell}_final.csv")[0]["seeds"] == "2"
         settings = OmegaConf.load(published / f"{cell}.yaml")
         assert settings.teacher.oracle_action == "raw" and "hydra" not in settings
+    # the published seeds give the same curves as the run folders (figures from results/ alone)
+    sys.path.insert(0, str(ROOT / "recipes"))
+    from compare import per_seed_curves
+
+    from torchrl_coach.runs.results import find_runs, published_seed_curves
+
+    from_runs = per_seed_curves(find_runs([tmp_path / "multirun"]))
+    from_results = published_seed_curves([tmp_path / "results"])
+    assert len(from_results) == 2 and from_results == from_runs
     summary = tmp_path / "multirun" / "plate-slide" / "bd_coach" / CELL.format(e="0.1")
     before = (summary / "summary.csv").stat().st_mtime_ns
 

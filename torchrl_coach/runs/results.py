@@ -185,3 +185,35 @@ def write_final(runs: list[Run], path: Path) -> list[dict[str, str]]:
         writer.writeheader()
         writer.writerows(rows)
     return rows
+
+
+#: One seed's learning curve: ``(step, cumulative corrections, success rate)`` per evaluation.
+SeedCurve = list[tuple[int, float, float]]
+
+
+def published_seed_curves(roots: list[Path]) -> dict[Group, list[SeedCurve]]:
+    """Per group, per seed, the curves of the grid cells published under ``roots``.
+
+    Reads each ``<cell>_seeds.csv`` that :mod:`torchrl_coach.runs.grid` writes beside the
+    cell's ``<cell>_final.csv`` (which names its task, method and condition), so the figures
+    and intervals of a grid can be made again from ``results/`` alone, without the run folders.
+    """
+    out: dict[Group, list[SeedCurve]] = defaultdict(list)
+    for root in roots:
+        for seeds_csv in sorted(root.rglob("*_seeds.csv")):
+            final_csv = seeds_csv.with_name(seeds_csv.name[: -len("_seeds.csv")] + "_final.csv")
+            with final_csv.open(newline="") as f:
+                final = next(csv.DictReader(f))
+            group = Group(final["task"], final["method"], final["condition"])
+            per_seed: dict[int, SeedCurve] = defaultdict(list)
+            with seeds_csv.open(newline="") as f:
+                for row in csv.DictReader(f):
+                    per_seed[int(row["seed"])].append(
+                        (
+                            int(row["step"]),
+                            float(row["cumulative_corrections"]),
+                            float(row["success_rate"]),
+                        )
+                    )
+            out[group] += [sorted(per_seed[s]) for s in sorted(per_seed)]
+    return out
