@@ -8,8 +8,8 @@ defaults:
   - _self_
 
 observation: relative        # Meta-World only: relative (6 values) | absolute (9 values)
-error_magnitude: 0.5         # e: the thesis' person used 0.5 on push-box, 0.3 on park-box
-buffer_size: 10000           # K (the thesis: 10000, never filled by one person)
+error_magnitude: ${oc.select:env.error_magnitude,0.5}  # e: the task's thesis value (push-box 0.5, park-box 0.3), else 0.5
+buffer_size: ${oc.select:env.buffer_size,10000}  # K (the thesis: 10000, never filled by one person)
 batch_size: 20
 buffer_sampling_rate: 10     # b
 policy_lr: 1.0e-3

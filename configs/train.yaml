@@ -5,10 +5,11 @@ defaults:
   - method: bd_coach
   - logger: csv
   - _self_
+  - teacher: null              # teacher=person: configs/teacher/person.yaml over teacher below
 
 observation: relative        # relative (6 values) | absolute (9 values); Meta-World only
-error_magnitude: 0.1         # e: scalar, or one value per action dimension
-buffer_size: 15000           # K, corrections kept (first in, first out)
+error_magnitude: ${oc.select:env.error_magnitude,0.1}  # e (the task's thesis value, else 0.1): scalar, or one per action dimension
+buffer_size: ${oc.select:env.buffer_size,15000}  # K, corrections kept (first in, first out): the task's thesis value, else 15000
 batch_size: 20               # buffer sampling size
 buffer_sampling_rate: 10     # b: a batch update every b steps
 policy_lr: 1.0e-3

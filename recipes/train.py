@@ -52,8 +52,9 @@ def resumed_config(cfg: DictConfig) -> DictConfig:
     teacher = started.get("teacher") or {}
     if teacher.get("kind") == "simulated" and "oracle_action" not in teacher:
         started.teacher.oracle_action = "clipped"  # what ran before the setting existed
-    # Merged over today's defaults: keys added since the run started keep their defaults.
-    saved = OmegaConf.merge(cfg, started)
+    # Merged over today's defaults: keys added since the run started keep their defaults. Not
+    # in struct mode: the run's task may carry keys today's default task has not.
+    saved = OmegaConf.merge(OmegaConf.create(OmegaConf.to_container(cfg)), started)
     for override in HydraConfig.get().overrides.task:
         key, _, _ = override.partition("=")
         if key in RESUMABLE_OVERRIDES:

@@ -111,6 +111,10 @@ def config_problems(cfg: DictConfig, *, min_eval_interval: int = 1) -> list[str]
         _checked(problems, settings.tau, teacher.tau, "teacher.tau")
         _checked(problems, settings.epsilon, teacher.epsilon, "teacher.epsilon")
         _checked(problems, check_oracle_action, teacher.get("oracle_action", "raw"))
+    elif teacher.kind == "person":
+        from torchrl_coach.envs.kuka.person_teacher import person_teacher_problems
+
+        problems += person_teacher_problems(cfg)
     if cfg.get("overlap", False) is True and cfg.get("num_seeds", 1) != 1:
         problems.append(
             "overlap=true steps one run's env in a second process; with num_seeds > 1 the "
@@ -149,7 +153,17 @@ def base_env_factory(cfg: DictConfig, seed: int, **extra: Any) -> partial:
     return partial(make_env, str(cfg.env.name), seed=seed, **env_kwargs(cfg), **extra)
 
 
-def make_simulated_teacher(cfg: DictConfig, seed: int | list[int]) -> SimulatedTeacher:
+def make_simulated_teacher(cfg: DictConfig, seed: int | list[int]) -> Teacher:
+    """The training run's teacher: ``teacher=simulated`` (the thesis') or ``teacher=person``."""
+    if cfg.teacher.kind == "person":
+        from torchrl_coach.envs.kuka.person_teacher import make_person_teacher
+
+        return make_person_teacher(cfg, seed)
+    if cfg.teacher.kind != "simulated":
+        raise ValueError(
+            f"teacher={cfg.teacher.kind!r}: a training run's teacher is simulated; choose "
+            "one of ['simulated', 'person'] (a person teaches with recipes/teach.py)."
+        )
     oracle_action = str(cfg.teacher.get("oracle_action", "raw"))
     logging.getLogger(__name__).info(
         "simulated teacher: teacher.oracle_action=%s, alpha=%s, tau=%s, epsilon=%s",

@@ -1,6 +1,9 @@
 # Simulated KUKA LBR iiwa 7 parking a box between two walls (thesis 4.2.2); see docs/kuka.md.
-# Thesis, human teacher (5.2.2): error magnitude e = 0.3, buffer size K = 10000.
+# The thesis' settings with its person (5.2.2) are the defaults: e = 0.3, K = 10000.
 name: kuka-park-box
 max_episode_steps: 720  # 36 s at the 20 Hz control rate
+error_magnitude: 0.3  # e, the run's default (error_magnitude= overrides it)
+buffer_size: 10000  # K, the run's default (buffer_size= overrides it)
 env_kwargs:
+  observation_norm: true  # observation in the task's units (docs/kuka.md); false: the thesis' metres
   disturbance: 0.0  # probability per episode of one random push on the box

@@ -147,6 +147,16 @@ def yaw_of_quaternion(quat: np.ndarray) -> float:
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
+#: ``observation_norm=True``: the observation is ``(observation - loc) / scale``, each field
+#: in units of the task's own scale (2 cm of pusher-box offset, 0.1 m/s, 0.1 m of box travel
+#: around the table's middle, 0.1 rad). The raw values span 1e-2 around the contact (the
+#: pusher-box offsets vary by about 1.4 cm over an episode), which a default-initialised MLP
+#: barely resolves: behaviour cloning of the push-box oracle reached 0/10 successes from raw
+#: observations and 8/10 from standardised ones (docs/kuka.md).
+OBSERVATION_LOC = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.55, 0.0])
+OBSERVATION_SCALE = np.array([0.02, 0.02, 0.1, 0.1, 0.1, 0.1, 0.1])
+
+
 def observation_from_state(state: np.ndarray) -> np.ndarray:
     """The thesis' 7-value observation from the 13-value state (any leading batch shape)."""
     s = STATE_INDEX
@@ -195,6 +205,9 @@ class KukaBoxEnv(EnvBase):
         camera: MJCF camera for :meth:`render` (``"overview"`` or ``"top"``).
         observation: only the thesis' layout exists; ``None`` or ``"relative"`` (what the
             recipe passes for every task) select it.
+        observation_norm: ``True``: each observation field is shifted and scaled to the
+            task's scale (:data:`OBSERVATION_LOC`, :data:`OBSERVATION_SCALE`), as the recipe's
+            KUKA configs do; ``False`` (default): the thesis' values in metres, m/s, rad.
         device: torch device of the returned tensors.
     """
 
@@ -210,6 +223,7 @@ class KukaBoxEnv(EnvBase):
         render_size: tuple[int, int] = (480, 640),
         camera: str = "overview",
         observation: str | None = None,
+        observation_norm: bool = False,
         device: str | torch.device = "cpu",
     ) -> None:
         super().__init__(device=device, batch_size=torch.Size([]))
@@ -224,6 +238,12 @@ class KukaBoxEnv(EnvBase):
             raise ValueError(
                 f"render_mode must be one of {list(RENDER_MODES)}, got {render_mode!r}."
             )
+        if not isinstance(observation_norm, bool):
+            raise ValueError(f"observation_norm must be true or false, got {observation_norm!r}.")
+        # A fixed affine map inside the env rather than TorchRL's ObservationNorm: wrapped in
+        # the recipe's TransformedEnv, an env that is itself transformed gets unwrapped (with
+        # a warning), and every maker of this env (recipe, batched seeds, teaching) gets it.
+        self.observation_norm = observation_norm
         self.task = task
         self.config = TASK_CONFIGS[task]
         if max_episode_steps is None:
@@ -344,9 +364,13 @@ class KukaBoxEnv(EnvBase):
             xy *= min(max(r, REACH[0]), REACH[1]) / max(r, 1e-9)
         return np.array([xy[0], xy[1], PUSH_HEIGHT])
 
+    def _observation(self, state: np.ndarray) -> np.ndarray:
+        obs = observation_from_state(state)
+        return (obs - OBSERVATION_LOC) / OBSERVATION_SCALE if self.observation_norm else obs
+
     def _td(self, state: np.ndarray, success: bool) -> dict[str, torch.Tensor]:
         return {
-            "observation": torch.as_tensor(observation_from_state(state), dtype=torch.float32),
+            "observation": torch.as_tensor(self._observation(state), dtype=torch.float32),
             "state": torch.as_tensor(state, dtype=torch.float64),
             "success": torch.tensor([success]),
         }
