@@ -309,3 +309,30 @@ def test_a_training_run_refuses_a_person_at_the_keyboard(tmp_path):
     )
     assert proc.returncode != 0
     assert "choose one of ['simulated', 'person']" in proc.stderr
+
+
+def test_observation_norm_is_a_fixed_affine_map_of_the_thesis_observation():
+    from torchrl_coach.envs import make_env
+    from torchrl_coach.envs.kuka.env import (
+        OBSERVATION_LOC,
+        OBSERVATION_SCALE,
+        observation_from_state,
+    )
+
+    raw, normed = (make_env("kuka-park-box", seed=3, observation_norm=v) for v in (False, True))
+    td_raw, td_norm = raw.reset(), normed.reset()
+    for t in range(20):
+        # the same simulation: states equal bit for bit; the observation maps exactly
+        assert torch.equal(td_raw["state"], td_norm["state"])
+        state = td_norm["state"].numpy()
+        expected = (observation_from_state(state) - OBSERVATION_LOC) / OBSERVATION_SCALE
+        assert torch.equal(td_norm["observation"], torch.as_tensor(expected, dtype=torch.float32))
+        assert torch.equal(
+            td_raw["observation"],
+            torch.as_tensor(observation_from_state(state), dtype=torch.float32),
+        )
+        action = torch.tensor([0.5, 1.0 if t % 3 else -1.0])
+        td_raw = raw.step(td_raw.set("action", action))["next"]
+        td_norm = normed.step(td_norm.set("action", action))["next"]
+    with pytest.raises(ValueError, match="observation_norm must be true or false"):
+        make_env("kuka-push-box", observation_norm="yes")

@@ -147,14 +147,16 @@ def yaw_of_quaternion(quat: np.ndarray) -> float:
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
-#: ``observation_norm=True``: the observation is ``(observation - loc) / scale``, each field
-#: in units of the task's own scale (2 cm of pusher-box offset, 0.1 m/s, 0.1 m of box travel
-#: around the table's middle, 0.1 rad). The raw values span 1e-2 around the contact (the
-#: pusher-box offsets vary by about 1.4 cm over an episode), which a default-initialised MLP
-#: barely resolves: behaviour cloning of the push-box oracle reached 0/10 successes from raw
-#: observations and 8/10 from standardised ones (docs/kuka.md).
+#: ``observation_norm=True``: the observation is ``(observation - loc) / scale``: pusher-box
+#: offsets in units of 2 cm, the box position in units of 0.1 m around the table's middle, its
+#: yaw in units of 0.1 rad. The raw offsets span about 1e-2 m around the contact, which a
+#: default-initialised MLP barely resolves: behaviour cloning of the push-box oracle reached
+#: 0/10 successes from raw observations and 8/10 from standardised ones (docs/kuka.md). The
+#: velocities stay in m/s (at most 0.2): the velocity of step t is nearly the action of step
+#: t - 1, and a policy that resolves it well learns to repeat its last action (a correction's
+#: target a + e h is then mostly the previous action), which showed as bang-bang oscillation.
 OBSERVATION_LOC = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.55, 0.0])
-OBSERVATION_SCALE = np.array([0.02, 0.02, 0.1, 0.1, 0.1, 0.1, 0.1])
+OBSERVATION_SCALE = np.array([0.02, 0.02, 1.0, 1.0, 0.1, 0.1, 0.1])
 
 
 def observation_from_state(state: np.ndarray) -> np.ndarray:
