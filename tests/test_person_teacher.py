@@ -336,3 +336,28 @@ def test_observation_norm_is_a_fixed_affine_map_of_the_thesis_observation():
         td_norm = normed.step(td_norm.set("action", action))["next"]
     with pytest.raises(ValueError, match="observation_norm must be true or false"):
         make_env("kuka-push-box", observation_norm="yes")
+
+
+class Fixed(Oracle):
+    def action(self, td):
+        return torch.tensor([1.0, 0.5]).expand_as(td["action"])
+
+
+def test_max_action_slows_the_strategy_down_keeping_its_direction():
+    teacher = PersonLikeTeacher(
+        Fixed(),
+        alpha=1.0,
+        tau=0.0,
+        onset_threshold=0.3,
+        release_threshold=0.1,
+        min_hold_steps=1,
+        max_action=0.6,
+        seed=0,
+    )
+    act = lambda a: teacher(TensorDict(action=torch.tensor(a))).tolist()  # noqa: E731
+    assert act([0.6, 0.3]) == [0.0, 0.0]  # the strategy is [0.6, 0.3]
+    assert act([0.95, 0.3]) == [-1.0, 0.0]  # too fast for the slowed strategy
+    assert act([0.6, 0.3]) == [0.0, 0.0]
+    assert act([0.0, 0.3]) == [1.0, 0.0]
+    with pytest.raises(ValueError, match="max_action=1.5"):
+        PersonLikeTeacher(Fixed(), max_action=1.5)

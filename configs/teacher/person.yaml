@@ -10,3 +10,4 @@ onset_threshold: 0.3     # a correction starts only where |a_strategy - a| > thi
 release_threshold: 0.1   # ... and is held until the agent is within this (after min_hold_steps)
 min_hold_steps: 6        # a correction is held at least 6 steps = 0.3 s at 20 Hz
 delay_steps: 0           # reaction delay: judge the step this many steps back
+max_action: 1.0          # the strategy's speed, scaled so that no action component exceeds this

@@ -64,6 +64,8 @@ class PersonLikeTeacher(Teacher):
             is no more than this off in the corrected direction; ``<= onset_threshold``.
         min_hold_steps: the fewest steps a correction is held, ``>= 1``.
         delay_steps: reaction delay in steps, ``>= 0``.
+        max_action: the strategy's action is scaled down (its direction kept) so that no
+            component exceeds this, in ``(0, 1]``: the person has a moderate speed in mind.
         seed: seed of the teacher's random stream; a sequence gives one independent stream
             per batch element (for batched envs, each run sees its stream as when alone).
 
@@ -91,6 +93,7 @@ class PersonLikeTeacher(Teacher):
         release_threshold: float = 0.1,
         min_hold_steps: int = round(DEFAULT_MIN_HOLD_S / CONTROL_DT),
         delay_steps: int = 0,
+        max_action: float = 1.0,
         seed: int | Sequence[int] | None = None,
     ) -> None:
         super().__init__()
@@ -106,6 +109,9 @@ class PersonLikeTeacher(Teacher):
             )
         self.min_hold_steps = settings.integer(min_hold_steps, "min_hold_steps", 1)
         self.delay_steps = settings.integer(delay_steps, "delay_steps", 0)
+        self.max_action = settings.positive(max_action, "max_action")
+        if self.max_action > 1.0:
+            raise ValueError(f"max_action={max_action!r}: must lie in (0, 1] (the action box).")
         self._generators = _generators(seed)
         self.t = 0
         # Per stream and action dimension: the held sign (0: free), the steps it has been
@@ -154,6 +160,11 @@ class PersonLikeTeacher(Teacher):
     def _feedback(self, tensordict: TensorDictBase) -> torch.Tensor:
         agent = tensordict.get(self.action_key)
         strategy = self.oracle.action(tensordict).to(agent)
+        # Why slower than the scripted controller's full speed: a target a + e h at the edge of
+        # the action box drives the tanh output into saturation, where a later correction barely
+        # moves it (one update changed a saturated output by 0.001, an unsaturated one by 0.06).
+        peak = strategy.abs().amax(-1, keepdim=True)
+        strategy = strategy * (self.max_action / peak.clamp_min(self.max_action))
         dims = agent.shape[-1]
         diff = (strategy - agent).reshape(-1, dims).to(torch.float64)
         n = diff.shape[0]
@@ -254,6 +265,7 @@ PERSON_KEYS = (
     "release_threshold",
     "min_hold_steps",
     "delay_steps",
+    "max_action",
 )
 
 
@@ -286,6 +298,11 @@ def person_teacher_problems(cfg: DictConfig) -> list[str]:
             check(t[key], f"teacher.{key}")
         except ValueError as err:
             problems.append(str(err))
+    try:
+        if not 0.0 < settings.number(t.max_action, "teacher.max_action") <= 1.0:
+            problems.append(f"teacher.max_action={t.max_action!r}: must lie in (0, 1].")
+    except ValueError as err:
+        problems.append(str(err))
     for key, low in (("min_hold_steps", 1), ("delay_steps", 0)):
         try:
             settings.integer(t[key], f"teacher.{key}", low)
@@ -315,6 +332,7 @@ def make_person_teacher(cfg: DictConfig, seed: int | list[int]) -> PersonLikeTea
         release_threshold=float(t.release_threshold),
         min_hold_steps=int(t.min_hold_steps),
         delay_steps=int(t.delay_steps),
+        max_action=float(t.max_action),
         seed=seed,
     )
 
