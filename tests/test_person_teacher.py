@@ -361,3 +361,23 @@ def test_max_action_slows_the_strategy_down_keeping_its_direction():
     assert act([0.0, 0.3]) == [1.0, 0.0]
     with pytest.raises(ValueError, match="max_action=1.5"):
         PersonLikeTeacher(Fixed(), max_action=1.5)
+
+
+def test_a_run_on_metres_does_not_resume_on_scaled_observations(tmp_path):
+    run_dir = tmp_path / "run"
+    common = ("env=kuka_push_box", "eval_interval=50", "eval_episodes=1")
+    train(run_dir, *common, "total_steps=50", "env.env_kwargs.observation_norm=false")
+    cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), f"hydra.run.dir={tmp_path / 'h'}"]
+    config = (
+        (run_dir / "config.yaml")
+        .read_text()
+        .replace("observation_norm: false", "observation_norm: true")
+    )
+    (run_dir / "config.yaml").write_text(config)
+    proc = subprocess.run(
+        [*cmd, "progress=false", f"resume={run_dir}", "total_steps=100"],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode != 0
+    assert "kuka-normalized" in proc.stderr and "refusing" in proc.stderr

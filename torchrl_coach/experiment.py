@@ -194,12 +194,17 @@ class Run:
     env_factory: partial | None = None
 
 
+def _kuka(cfg: DictConfig) -> str:
+    # a policy trained on observations in metres must not resume on scaled ones, or back
+    return "kuka-normalized" if env_kwargs(cfg).get("observation_norm", False) else "kuka"
+
+
 def run_meta(cfg: DictConfig, observation_dim: int, action_dim: int) -> dict[str, Any]:
     """What a checkpoint must match to be loaded into this run."""
     return {
         "task": cfg.env.name.replace("_", "-"),
         "method": check_recipe_method(cfg.method.name),
-        "observation": cfg.observation if task_family(cfg.env.name) == "metaworld" else "kuka",
+        "observation": cfg.observation if task_family(cfg.env.name) == "metaworld" else _kuka(cfg),
         "observation_dim": observation_dim,
         "action_dim": action_dim,
         "policy_cells": list(cfg.policy_cells),
