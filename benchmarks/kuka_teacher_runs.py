@@ -20,7 +20,7 @@ matplotlib.use("Agg")  # files only: no display needed
 import matplotlib.pyplot as plt  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
-from torchrl_coach.tracking import read_scalars  # noqa: E402
+from torchrl_coach.runs.tracking import read_scalars  # noqa: E402
 
 
 def describe(cfg) -> str:

@@ -1,4 +1,5 @@
-"""The person-like simulated teacher of the KUKA tasks (torchrl_coach/envs/kuka/person_teacher.py)."""
+"""The person-like simulated teacher (torchrl_coach/teachers/person_like.py) and teacher=person on
+the KUKA tasks (torchrl_coach/envs/kuka/person_teacher.py)."""
 
 import io
 import math
@@ -11,14 +12,11 @@ import torch
 from omegaconf import OmegaConf
 from tensordict import TensorDict
 
-from torchrl_coach.checkpoint import load_checkpoint
-from torchrl_coach.envs.kuka.person_teacher import (
-    PersonLikeTeacher,
-    make_person_teacher,
-    person_teacher_problems,
-)
+from torchrl_coach.envs.kuka.person_teacher import make_person_teacher, person_teacher_problems
+from torchrl_coach.runs.checkpoint import load_checkpoint
+from torchrl_coach.runs.tracking import read_scalars
 from torchrl_coach.teachers import Oracle
-from torchrl_coach.tracking import read_scalars
+from torchrl_coach.teachers.person_like import PersonLikeTeacher
 
 
 class Offset(Oracle):

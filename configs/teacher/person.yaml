@@ -1,5 +1,5 @@
 # A simulated teacher that corrects like a person with a joystick (KUKA tasks; training runs):
-# torchrl_coach/envs/kuka/person_teacher.py, docs/kuka.md. The scripted controller is the
+# teachers/person_like.py, envs/kuka/person_teacher.py, docs/kuka.md. The scripted controller is the
 # strategy the person has in mind; corrections start only where the agent is clearly wrong,
 # are held like a stick deflection and come at the thesis' rate P_h. Merged over train.yaml's
 # teacher (its epsilon and oracle_action are not used by this teacher).
