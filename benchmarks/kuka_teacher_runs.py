@@ -26,7 +26,9 @@ from torchrl_coach.runs.tracking import read_scalars  # noqa: E402
 def describe(cfg) -> str:
     """``"person, e=0.5, hold 6, release 0.1, ..."``: what sets the run apart."""
     t = cfg.teacher
-    parts = [f"{cfg.method.name}", f"e={cfg.error_magnitude}"]
+    kwargs = cfg.env.get("env_kwargs") or {}
+    scaled = "scaled obs" if kwargs.get("observation_norm", False) else "obs in metres"
+    parts = [f"{cfg.method.name}", f"e={cfg.error_magnitude}", scaled]
     if t.kind == "person":
         parts += [
             f"onset {t.onset_threshold}",
