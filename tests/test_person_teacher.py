@@ -379,3 +379,28 @@ def test_a_run_on_metres_does_not_resume_on_scaled_observations(tmp_path):
     )
     assert proc.returncode != 0
     assert "kuka-normalized" in proc.stderr and "refusing" in proc.stderr
+
+
+@pytest.mark.parametrize(
+    "recipe, env, e, k",
+    [
+        ("train.py", "kuka_push_box", 0.5, 10000),
+        ("train.py", "kuka_park_box", 0.3, 10000),
+        ("train.py", "plate_slide", 0.1, 15000),
+        ("teach.py", "kuka_push_box", 0.5, 10000),
+        ("teach.py", "kuka_park_box", 0.3, 10000),
+    ],
+)
+def test_the_task_gives_the_thesis_e_and_k(recipe, env, e, k):
+    def job(*overrides):
+        cmd = [sys.executable, str(ROOT / "recipes" / recipe), f"env={env}", *overrides]
+        proc = subprocess.run(
+            [*cmd, "--cfg", "job", "--resolve"], capture_output=True, text=True, timeout=300
+        )
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        return OmegaConf.create(proc.stdout)
+
+    cfg = job()
+    assert (cfg.error_magnitude, cfg.buffer_size) == (e, k)
+    cfg = job("error_magnitude=0.2", "buffer_size=500")  # an explicit value still wins
+    assert (cfg.error_magnitude, cfg.buffer_size) == (0.2, 500)
