@@ -22,6 +22,12 @@ teacher:
   tau: 1.5e-5
   epsilon: 0.1               # no correction on a dimension within epsilon of the oracle
   oracle_action: raw         # raw (the thesis: h = sign(a_oracle - a), the oracle as it is) | clipped | normalized
+  noise:                     # a teacher that makes mistakes (torchrl_coach/teacher_noise.py); 0: off
+    sign_flip: 0.0           # p: each dimension's sign wrong with probability p
+    direction_deg: 0.0       # theta: a* - a rotated by theta degrees (random direction) before the sign
+    missed: 0.0              # p: a step's feedback dropped with probability p
+    delay_steps: 0           # d: the feedback for the step shown d steps earlier
+    action_std: 0.0          # sigma: Gaussian noise on the oracle's action (DAgger's expert, HG-DAgger)
 
 seed: 0
 num_seeds: 1                 # > 1: that many runs (seeds seed .. seed+num_seeds-1) in one process

@@ -35,7 +35,7 @@ from torchrl_coach.experiment import (
 )
 from torchrl_coach.grid import grid_cell
 from torchrl_coach.interrupt import StopRequest
-from torchrl_coach.teachers import SimulatedTeacher
+from torchrl_coach.teacher_noise import noise_metrics
 from torchrl_coach.tracking import finish, log_metrics, make_loggers
 from torchrl_coach.video import check_video_config, make_eval_video
 
@@ -146,8 +146,9 @@ def main(cfg: DictConfig) -> dict:
                     "eval/wall_time": time.perf_counter() - start,
                     **{f"eval/{k}": v for k, v in run.updater.pop_losses().items()},
                 }
-                if isinstance(run.teacher, SimulatedTeacher):
+                if hasattr(run.teacher, "probability"):  # P_h of a simulated teacher, noisy or not
                     metrics["eval/feedback_probability"] = run.teacher.probability()
+                metrics.update({f"eval/{k}": v for k, v in noise_metrics(run.teacher).items()})
                 log_metrics(loggers, metrics, step)
                 if video is not None:
                     video.maybe_record(run.policy, step)

@@ -40,6 +40,7 @@ from torchrl.envs.transforms.utils import _get_reset
 from torchrl.objectives import BCLoss
 
 from torchrl_coach.envs import make_oracle
+from torchrl_coach.teacher_noise import noisy_oracle
 from torchrl_coach.teachers import Oracle
 
 BETA_SCHEDULES = ("decay", "constant")
@@ -160,7 +161,9 @@ def make_expert(cfg: DictConfig) -> Oracle:
     which action it reports (raw, clipped or normalized), as for
     :func:`~torchrl_coach.experiment.make_simulated_teacher`.
     """
-    return make_oracle(cfg.env.name, oracle_action=str(cfg.teacher.get("oracle_action", "raw")))
+    oracle = make_oracle(cfg.env.name, oracle_action=str(cfg.teacher.get("oracle_action", "raw")))
+    # teacher.noise.action_std: Gaussian noise on the expert's labels (and actions it executes)
+    return noisy_oracle(oracle, cfg.teacher.get("noise"), int(cfg.seed))
 
 
 class ExpertLabelTransform(Transform):

@@ -33,6 +33,7 @@ from torchrl_coach.envs.metaworld import OBSERVATIONS
 from torchrl_coach.envs.oracle_action import check_oracle_action
 from torchrl_coach.models import make_human_model, make_policy
 from torchrl_coach.overlap import EnvWorker, overlapped_steps
+from torchrl_coach.teacher_noise import noise_problems, with_noise
 from torchrl_coach.teacher_transform import TeacherTransform
 from torchrl_coach.teachers import SimulatedTeacher, Teacher
 from torchrl_coach.tracking import logger_problems
@@ -111,6 +112,7 @@ def config_problems(cfg: DictConfig, *, min_eval_interval: int = 1) -> list[str]
         _checked(problems, settings.tau, teacher.tau, "teacher.tau")
         _checked(problems, settings.epsilon, teacher.epsilon, "teacher.epsilon")
         _checked(problems, check_oracle_action, teacher.get("oracle_action", "raw"))
+    problems += noise_problems(cfg)
     if cfg.get("overlap", False) is True and cfg.get("num_seeds", 1) != 1:
         problems.append(
             "overlap=true steps one run's env in a second process; with num_seeds > 1 the "
@@ -149,19 +151,20 @@ def base_env_factory(cfg: DictConfig, seed: int, **extra: Any) -> partial:
     return partial(make_env, str(cfg.env.name), seed=seed, **env_kwargs(cfg), **extra)
 
 
-def make_simulated_teacher(cfg: DictConfig, seed: int | list[int]) -> SimulatedTeacher:
+def make_simulated_teacher(cfg: DictConfig, seed: int | list[int]) -> Teacher:
     oracle_action = str(cfg.teacher.get("oracle_action", "raw"))
     logging.getLogger(__name__).info(
         "simulated teacher: teacher.oracle_action=%s, alpha=%s, tau=%s, epsilon=%s",
         *(oracle_action, cfg.teacher.alpha, cfg.teacher.tau, cfg.teacher.epsilon),
     )
-    return SimulatedTeacher(
+    teacher = SimulatedTeacher(
         make_oracle(cfg.env.name, oracle_action=oracle_action),
         alpha=float(cfg.teacher.alpha),
         tau=float(cfg.teacher.tau),
         epsilon=float(cfg.teacher.epsilon),
         seed=seed,
     )
+    return with_noise(teacher, cfg.teacher.get("noise"), seed)  # itself when noise is off
 
 
 @dataclass

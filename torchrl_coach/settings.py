@@ -65,16 +65,21 @@ def optional(check: Callable[..., Any], value: Any, name: str, *args: Any) -> An
 
 
 # --- the method's settings (thesis Table 4.1, section 4.1.5) -----------------------------
+def probability(value: Any, name: str) -> float:
+    """A probability: ``teacher.alpha``, a noise model's ``sign_flip`` or ``missed``."""
+    v = number(value, name)
+    if not 0.0 <= v <= 1.0:
+        raise _fail(name, value, "must lie in [0, 1] (a probability).")
+    return v
+
+
 def learning_rate(value: Any, name: str = "learning rate") -> float:
     return positive(value, name)
 
 
 def alpha(value: Any, name: str = "alpha") -> float:
     """``alpha`` of ``P_h = alpha * exp(-tau * t)``: a probability."""
-    v = number(value, name)
-    if not 0.0 <= v <= 1.0:
-        raise _fail(name, value, "must lie in [0, 1] (a probability).")
-    return v
+    return probability(value, name)
 
 
 def tau(value: Any, name: str = "tau") -> float:
@@ -90,6 +95,27 @@ def epsilon(value: Any, name: str = "epsilon") -> float:
     v = number(value, name)
     if not v >= 0.0:
         raise _fail(name, value, "must be >= 0 (a distance).")
+    return v
+
+
+def direction_error(value: Any, name: str = "teacher.noise.direction_deg") -> float:
+    """The teacher's directional error: an angle in degrees, ``0 <= angle <= 180``."""
+    v = number(value, name)
+    if not 0.0 <= v <= 180.0:
+        raise _fail(name, value, "an angle in degrees, in [0, 180] (0: no directional error).")
+    return v
+
+
+def reaction_delay(value: Any, name: str = "teacher.noise.delay_steps") -> int:
+    """The teacher's reaction delay in time steps: an integer ``>= 0``."""
+    return integer(value, name, 0)
+
+
+def action_noise_std(value: Any, name: str = "teacher.noise.action_std") -> float:
+    """The standard deviation of Gaussian noise on the teacher's action: ``>= 0``."""
+    v = number(value, name)
+    if not v >= 0.0:
+        raise _fail(name, value, "must be >= 0 (a standard deviation; 0: no noise).")
     return v
 
 
@@ -166,6 +192,7 @@ def seed(value: Any, name: str = "seed") -> int:
 
 
 __all__ = [
+    "action_noise_std",
     "alpha",
     "batch_size",
     "boolean",
@@ -173,6 +200,7 @@ __all__ = [
     "buffer_size",
     "choice",
     "dead_zone",
+    "direction_error",
     "epsilon",
     "error_magnitude",
     "integer",
@@ -181,6 +209,8 @@ __all__ = [
     "number",
     "optional",
     "positive",
+    "probability",
+    "reaction_delay",
     "seed",
     "tau",
 ]

@@ -73,6 +73,7 @@ from torchrl_coach.human_model_loss import human_model_loss
 from torchrl_coach.interrupt import StopRequest
 from torchrl_coach.masked_adam import MaskedAdam
 from torchrl_coach.models import make_human_model, make_policy
+from torchrl_coach.teacher_noise import noise_metrics
 from torchrl_coach.teacher_transform import TeacherTransform, has_feedback
 from torchrl_coach.tracking import finish, log_metrics, make_loggers
 from torchrl_coach.updater import check_keys, check_method, check_update_settings, plan_step
@@ -842,6 +843,7 @@ def train_vectorized(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                         "cumulative_corrections": int(updater.counts["corrections"][r]),
                         "buffer_size": int(lengths[r]),
                         "feedback_probability": run.teacher.probability(),
+                        **noise_metrics(run.teacher, r),  # teacher.noise's counts
                         **{k: float(v[r]) for k, v in mean_losses.items()},
                         "wall_time": wall,
                     }
