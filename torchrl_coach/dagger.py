@@ -323,20 +323,23 @@ class DAggerLearner:
         self.counts["labels"] += flat.numel()
         return flat.numel()
 
+    def update(self) -> torch.Tensor:
+        """One Adam step of the regression on a mini-batch of ``D``; returns its loss."""
+        loss = self.loss(self.dataset.sample())["loss_bc"]
+        self.optimizer.zero_grad()
+        loss.backward()
+        self.optimizer.step()
+        self.counts["updates"] += 1
+        return loss.detach()
+
     def train(self) -> float:
         """Line 13: ``epochs`` passes over ``D``; returns the mean loss of the mini-batches."""
         total, n = torch.zeros(()), 0
         for _ in range(self.epochs):
             # one epoch: the sampler without replacement runs out after ceil(|D| / batch)
             for _ in range(math.ceil(len(self.dataset) / self.dataset.batch_size)):
-                batch = self.dataset.sample()
-                loss = self.loss(batch)["loss_bc"]
-                self.optimizer.zero_grad()
-                loss.backward()
-                self.optimizer.step()
-                total += loss.detach()
+                total += self.update()
                 n += 1
-        self.counts["updates"] += n
         self.counts["iterations"] += 1
         return float(total) / max(n, 1)
 

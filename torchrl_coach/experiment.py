@@ -18,7 +18,7 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModule
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torchrl.collectors import Collector
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.envs import EnvBase, TransformedEnv
@@ -31,6 +31,7 @@ from torchrl_coach.dagger import dagger_problems
 from torchrl_coach.envs import ACTION_DIMS, make_env, make_oracle, task_family
 from torchrl_coach.envs.metaworld import OBSERVATIONS
 from torchrl_coach.envs.oracle_action import check_oracle_action
+from torchrl_coach.hg_dagger import hg_dagger_problems
 from torchrl_coach.models import make_human_model, make_policy
 from torchrl_coach.overlap import EnvWorker, overlapped_steps
 from torchrl_coach.teacher_noise import noise_problems, with_noise
@@ -42,8 +43,8 @@ from torchrl_coach.updater import METHODS, CoachUpdater, check_method
 EVAL_SEED_OFFSET = 1_000_003
 LOGGERS = ("csv", "wandb")
 BATCHED = ("serial", "parallel")  # num_seeds > 1: TorchRL SerialEnv or ParallelEnv
-#: The recipe's methods: the CoachUpdater's, and DAgger (Algorithm 1, its own loop).
-RECIPE_METHODS = (*METHODS, "dagger")
+#: The recipe's methods: the CoachUpdater's, DAgger (Algorithm 1, its own loop) and HG-DAgger.
+RECIPE_METHODS = (*METHODS, "dagger", "hg_dagger")
 
 
 def check_recipe_method(method: str) -> str:
@@ -75,7 +76,9 @@ def config_problems(cfg: DictConfig, *, min_eval_interval: int = 1) -> list[str]
     method = _checked(problems, check_recipe_method, cfg.method.name)
     if method == "dagger":
         problems += dagger_problems(cfg)
-    if method in ("coach", "dagger") and cfg.teacher.kind != "simulated":
+    if method == "hg_dagger":
+        problems += hg_dagger_problems(cfg)
+    if method in ("coach", "dagger", "hg_dagger") and cfg.teacher.kind != "simulated":
         problems.append(
             f"method={method} runs with the simulated teacher (recipes/train.py), "
             f"not teacher={cfg.teacher.kind!r}."
@@ -181,6 +184,9 @@ class Run:
     meta: dict[str, Any]
     #: makes another copy of ``env``'s base env (same task, seed, options); picklable
     env_factory: partial | None = None
+    #: what acts in ``env`` during training, where it is not ``policy`` (HG-DAgger's teacher
+    #: takes over); ``policy`` alone is evaluated and saved
+    acting_policy: TensorDictModuleBase | None = None
 
 
 def run_meta(cfg: DictConfig, observation_dim: int, action_dim: int) -> dict[str, Any]:
@@ -201,6 +207,10 @@ def build_run(
 ) -> Run:
     """Makes the env (with its teacher), the networks, the buffer and the updater."""
     validate_config(cfg)
+    if cfg.method.name == "hg_dagger":
+        from torchrl_coach.hg_dagger_training import build_hg_dagger_run
+
+        return build_hg_dagger_run(cfg, teacher=teacher)
     torch.manual_seed(int(cfg.seed))
     if teacher is None:
         teacher = make_simulated_teacher(cfg, int(cfg.seed))
@@ -254,7 +264,7 @@ def make_collector(run: Run, total_steps: int) -> Collector:
     """
     return Collector(
         run.env,
-        run.policy,
+        run.policy if run.acting_policy is None else run.acting_policy,
         frames_per_batch=1,
         total_frames=int(total_steps),
         return_same_td=True,
