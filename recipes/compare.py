@@ -32,22 +32,16 @@ import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 from plot import LABEL, STYLE, finish_panel, save_figure, selected_runs  # noqa: E402
 
-from torchrl_coach.results import Group, find_runs, group_of, run_config, scalars  # noqa: E402
+from torchrl_coach.results import (  # noqa: E402
+    Group,
+    bootstrap_interval,
+    find_runs,
+    group_of,
+    run_config,
+    scalars,
+)
 
 EFFORT_LEVELS = (500, 1000, 2000, 3000, 5000, 7500, 10000, 15000, 20000, 30000, 50000, 75000)
-
-
-def bootstrap_interval(
-    values: list[float], resamples: int, generator: torch.Generator
-) -> tuple[float, float, float]:
-    """``(mean, low, high)``: the mean and its 95 % percentile bootstrap interval."""
-    x = torch.tensor(values, dtype=torch.float64)
-    if x.numel() == 1:
-        return float(x[0]), float(x[0]), float(x[0])
-    index = torch.randint(0, x.numel(), (resamples, x.numel()), generator=generator)
-    means = x[index].mean(-1)
-    low, high = torch.quantile(means, torch.tensor([0.025, 0.975], dtype=torch.float64))
-    return float(x.mean()), float(low), float(high)
 
 
 def per_seed_curves(runs: list[Path]) -> dict[Group, list[list[tuple[int, float, float]]]]:

@@ -52,8 +52,17 @@ from torchrl_coach.results import (  # noqa: E402
 from torchrl_coach.tracking import LOG_SUBDIR  # noqa: E402
 from torchrl_coach.wandb_runs import find_wandb_runs, read_wandb_csv  # noqa: E402
 
-STYLE = {"bd_coach": "-", "d_coach": ":", "coach": "-.", "dagger": "--"}
-LABEL = {"bd_coach": "BD-COACH", "d_coach": "D-COACH", "coach": "COACH", "dagger": "DAgger"}
+STYLE = {
+    "bd_coach": "-",
+    "d_coach": ":",
+    "coach": "-.",
+    "dagger": "--",
+    "hg_dagger": (0, (5, 1, 1, 1)),
+}
+LABEL = {
+    "bd_coach": "BD-COACH", "d_coach": "D-COACH", "coach": "COACH", "dagger": "DAgger",
+    "hg_dagger": "HG-DAgger",
+}  # fmt: skip
 
 
 def parse_select(text: str) -> dict[str, str]:

@@ -12,7 +12,13 @@ from tensordict import TensorDict
 from torchrl_coach import Oracle, SimulatedTeacher
 from torchrl_coach.dagger import make_expert
 from torchrl_coach.envs import make_env
-from torchrl_coach.experiment import config_problems, make_simulated_teacher
+from torchrl_coach.experiment import (
+    build_run,
+    config_problems,
+    make_simulated_teacher,
+    restore_run_state,
+    save_run_state,
+)
 from torchrl_coach.teacher_noise import (
     NOISE_SEED_OFFSET,
     NoisyTeacher,
@@ -214,3 +220,20 @@ def test_the_recipes_teacher_carries_the_configured_noise():
     assert teacher.noise == TeacherNoise(sign_flip=0.1, missed=0.2)
     assert isinstance(make_simulated_teacher(plain, 0), SimulatedTeacher)
     assert make_simulated_teacher(cfg, [0, 1]).probability() == pytest.approx(0.9)
+
+
+def test_the_run_checkpoint_restores_the_noisy_teacher(tmp_path):
+    noise = ["sign_flip=0.2", "direction_deg=30", "missed=0.2", "delay_steps=2", "action_std=0.1"]
+    with initialize_config_dir(config_dir=CONFIGS, version_base="1.3"):
+        cfg = compose("train", overrides=[f"teacher.noise.{n}" for n in noise])
+    run = build_run(cfg)
+    steps = run.env.rollout(30, run.policy)
+    save_run_state(run, tmp_path, {"step": 30, "episode": 0})
+    # a run restored from the checkpoint: the same feedback as the run that went on
+    restored = build_run(cfg)
+    restore_run_state(restored, tmp_path)
+    for t in range(steps.numel()):
+        assert torch.equal(run.teacher(steps[t]), restored.teacher(steps[t]))
+    assert run.teacher.noise_metrics() == restored.teacher.noise_metrics()
+    assert restored.teacher.teacher.t == run.teacher.teacher.t == 60
+    assert run.teacher.noise_metrics()["teacher_wrong_corrections"] > 0

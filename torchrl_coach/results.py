@@ -15,6 +15,7 @@ from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
 
+import torch
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_coach.tracking import LOG_SUBDIR, read_scalars
@@ -42,6 +43,12 @@ def oracle_action_of(cfg: DictConfig) -> str | None:
     if teacher.get("kind") != "simulated":
         return None
     return str(teacher.get("oracle_action", "clipped"))
+
+
+def noise_of(cfg: DictConfig) -> str:
+    """The run's non-zero ``teacher.noise.*`` levels, e.g. ``"sign_flip=0.1"`` ("" for none)."""
+    noise = (cfg.get("teacher") or {}).get("noise") or {}
+    return " ".join(f"{k}={v}" for k, v in noise.items() if v)
 
 
 @dataclass(frozen=True, order=True)
@@ -82,7 +89,23 @@ def group_of(run: Run) -> Group:
     oracle_action = oracle_action_of(cfg)
     if oracle_action is not None:  # runs of different teachers never share a curve
         condition += f", {oracle_action} oracle"
+    noise = noise_of(cfg)
+    if noise:  # nor do runs of a noisy and a perfect teacher
+        condition += f", noise {noise}"
     return Group(str(cfg.env.name), str(cfg.method.name), condition)
+
+
+def bootstrap_interval(
+    values: list[float], resamples: int, generator: torch.Generator
+) -> tuple[float, float, float]:
+    """``(mean, low, high)``: the mean and its 95 % percentile bootstrap interval."""
+    x = torch.tensor(values, dtype=torch.float64)
+    if x.numel() == 1:
+        return float(x[0]), float(x[0]), float(x[0])
+    index = torch.randint(0, x.numel(), (resamples, x.numel()), generator=generator)
+    means = x[index].mean(-1)
+    low, high = torch.quantile(means, torch.tensor([0.025, 0.975], dtype=torch.float64))
+    return float(x.mean()), float(low), float(high)
 
 
 def mean_std(values: list[float]) -> tuple[float, float]:

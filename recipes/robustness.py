@@ -1,0 +1,235 @@
+"""The robustness study's table and figure: success against the teacher's noise level.
+
+    python recipes/robustness.py results/grid/robustness --out results/robustness
+
+Reads the grid cells that ``configs/experiment/robustness.yaml`` published (each cell's
+``<cell>.yaml`` and ``<cell>_seeds.csv``, torchrl_coach/grid.py) under the given folders,
+groups their seeds by task, method, noise model, level and training length, and writes:
+
+* ``<out>.csv``: per group, the mean over seeds of each seed's mean success over all its
+  evaluations, and of its final success, each with its 95 % percentile bootstrap interval
+  (``--resamples`` resamples of the seeds), the corrections (interventions for HG-DAgger) at
+  the last evaluation, and the share of them the noise made wrong (a dimension whose sign
+  differs from the noiseless ``a* - a``, torchrl_coach/teacher_noise.py);
+* ``<out>_seeds.csv``: the same per seed;
+* ``<out>.png/.pdf``: mean success over all evaluations against the level, one panel per
+  task and noise model, one line per method, the bootstrap intervals as error bars.
+
+A cell with no noise is the level-0 point of every noise model.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+from collections import defaultdict
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only: no display needed
+import matplotlib.pyplot as plt  # noqa: E402
+import torch  # noqa: E402
+from omegaconf import OmegaConf  # noqa: E402
+from plot import LABEL, STYLE, finish_panel, save_figure  # noqa: E402
+
+from torchrl_coach.results import bootstrap_interval  # noqa: E402
+
+#: The noise models the study sweeps, in the figure's column order, with their axis labels.
+MODELS = {
+    "sign_flip": "sign-flip probability p",
+    "direction_deg": "directional error (degrees)",
+    "missed": "missed-correction probability p",
+    "delay_steps": "reaction delay (steps)",
+    "action_std": "action noise std",
+}
+COLUMNS = [
+    "task", "method", "noise", "level", "total_steps", "seeds",
+    "success_all_evals_mean", "success_all_evals_low", "success_all_evals_high",
+    "final_success_mean", "final_success_low", "final_success_high",
+    "corrections_mean", "wrong_correction_steps_share",
+]  # fmt: skip
+
+
+def cell_noise(cfg) -> list[tuple[str, float]]:
+    """``[(model, level)]`` of a cell: its one noise model, or level 0 of every model."""
+    noise = {k: float(v) for k, v in ((cfg.get("teacher") or {}).get("noise") or {}).items() if v}
+    if len(noise) > 1:
+        raise ValueError(f"a cell with several noise models at once ({noise}) is not in the study")
+    if noise:
+        return list(noise.items())
+    return [(model, 0.0) for model in MODELS]
+
+
+def cell_noise_active(cfg) -> bool:
+    return any(v for v in ((cfg.get("teacher") or {}).get("noise") or {}).values())
+
+
+def read_seeds(folders: list[Path]) -> dict[tuple, dict[int, dict[str, float]]]:
+    """``{(task, method, model, level, total_steps): {seed: values}}`` from published cells."""
+    groups: dict[tuple, dict[int, dict[str, float]]] = defaultdict(dict)
+    for folder in folders:
+        for settings in sorted(folder.rglob("*.yaml")):
+            table = settings.with_name(settings.name[: -len(".yaml")] + "_seeds.csv")
+            if not table.is_file():
+                continue
+            cfg = OmegaConf.load(settings)
+            per_seed: dict[int, list[dict[str, str]]] = defaultdict(list)
+            with table.open(newline="") as f:
+                for row in csv.DictReader(f):
+                    per_seed[int(row["seed"])].append(row)
+            for seed, rows in per_seed.items():
+                rows.sort(key=lambda r: int(r["step"]))
+                success = [float(r["success_rate"]) for r in rows]
+                last = rows[-1]
+                corrections = float(last["cumulative_corrections"])
+                # not logged without noise (none wrong), nor by cells published before the
+                # column existed (unknown)
+                wrong = last.get("teacher_wrong_correction_steps")
+                wrong = (
+                    (0.0 if not cell_noise_active(cfg) else math.nan) if not wrong else float(wrong)
+                )
+                values = {
+                    "all": sum(success) / len(success),
+                    "final": success[-1],
+                    "corrections": corrections,
+                    "wrong_share": wrong / corrections if corrections else math.nan,
+                    "step": int(last["step"]),
+                }
+                task, method = str(cfg.env.name).replace("_", "-"), str(cfg.method.name)
+                for model, level in cell_noise(cfg):
+                    key = (task, method, model, level, int(cfg.total_steps))
+                    if seed in groups[key]:
+                        raise ValueError(f"seed {seed} of {key} appears in two cells ({settings})")
+                    groups[key][seed] = values
+    return groups
+
+
+def summarize(groups, resamples: int, seed: int) -> list[dict]:
+    g = torch.Generator().manual_seed(seed)
+    rows = []
+    for key in sorted(groups):
+        task, method, model, level, total = key
+        seeds = groups[key]
+        all_m, all_lo, all_hi = bootstrap_interval([v["all"] for v in seeds.values()], resamples, g)
+        fin_m, fin_lo, fin_hi = bootstrap_interval(
+            [v["final"] for v in seeds.values()], resamples, g
+        )
+        shares = [v["wrong_share"] for v in seeds.values() if not math.isnan(v["wrong_share"])]
+        rows.append(
+            {
+                "task": task, "method": method, "noise": model, "level": level,
+                "total_steps": total, "seeds": len(seeds),
+                "success_all_evals_mean": all_m, "success_all_evals_low": all_lo,
+                "success_all_evals_high": all_hi,
+                "final_success_mean": fin_m, "final_success_low": fin_lo,
+                "final_success_high": fin_hi,
+                "corrections_mean": sum(v["corrections"] for v in seeds.values()) / len(seeds),
+                "wrong_correction_steps_share": sum(shares) / len(shares) if shares else math.nan,
+            }
+        )  # fmt: skip
+    return rows
+
+
+def draw(rows: list[dict], out: Path) -> None:
+    models = [m for m in MODELS if any(r["noise"] == m and r["level"] > 0 for r in rows)]
+    tasks = sorted({r["task"] for r in rows})
+    fig, axes = plt.subplots(
+        len(tasks), len(models), figsize=(4.2 * len(models), 3.4 * len(tasks)), squeeze=False
+    )
+    for i, task in enumerate(tasks):
+        for j, model in enumerate(models):
+            ax = axes[i][j]
+            mine = [r for r in rows if r["task"] == task and r["noise"] == model]
+            for method in sorted({r["method"] for r in mine}):
+                points = sorted(
+                    (r for r in mine if r["method"] == method), key=lambda r: r["level"]
+                )
+                x = [r["level"] for r in points]
+                y = [100 * r["success_all_evals_mean"] for r in points]
+                err = [
+                    [
+                        100 * (r["success_all_evals_mean"] - r["success_all_evals_low"])
+                        for r in points
+                    ],
+                    [
+                        100 * (r["success_all_evals_high"] - r["success_all_evals_mean"])
+                        for r in points
+                    ],
+                ]
+                label = f"{LABEL.get(method, method)} ({points[0]['seeds']} seeds)"
+                ax.errorbar(
+                    x, y, yerr=err, ls=STYLE.get(method, "-"), marker="o", capsize=3, label=label
+                )
+            steps = sorted({r["total_steps"] for r in mine})
+            finish_panel(
+                ax,
+                f"{task}, {'/'.join(map(str, steps))} steps",
+                MODELS[model],
+                "mean success over all evals (%)",
+            )
+    save_figure(fig, out)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("folders", nargs="+", type=Path, help="published grid cells (searched)")
+    parser.add_argument("--out", type=Path, required=True, help="prefix of the files written")
+    parser.add_argument("--resamples", type=int, default=10000)
+    parser.add_argument("--seed", type=int, default=0, help="seed of the bootstrap resampling")
+    args = parser.parse_args()
+    groups = read_seeds(args.folders)
+    swept = {key[2] for key in groups if key[3] > 0}  # a model's level 0 alone says nothing
+    groups = {key: seeds for key, seeds in groups.items() if key[2] in swept}
+    if not groups:
+        raise SystemExit(f"error: no published robustness cells under {args.folders}")
+    rows = summarize(groups, args.resamples, args.seed)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    with args.out.with_name(args.out.name + ".csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=COLUMNS)
+        writer.writeheader()
+        writer.writerows(
+            {k: (f"{v:.4f}" if isinstance(v, float) else v) for k, v in r.items()} for r in rows
+        )
+    with args.out.with_name(args.out.name + "_seeds.csv").open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(
+            [
+                "task",
+                "method",
+                "noise",
+                "level",
+                "total_steps",
+                "seed",
+                "success_all_evals",
+                "final_success",
+                "corrections",
+                "wrong_correction_steps_share",
+                "last_step",
+            ]
+        )
+        for key in sorted(groups):
+            for seed, v in sorted(groups[key].items()):
+                writer.writerow(
+                    [
+                        *key,
+                        seed,
+                        f"{v['all']:.4f}",
+                        v["final"],
+                        v["corrections"],
+                        f"{v['wrong_share']:.4f}",
+                        v["step"],
+                    ]
+                )
+    draw(rows, args.out)
+    for r in rows:
+        print(
+            f"{r['task']:>22} {r['method']:>9} {r['noise']:>13}={r['level']:<5g} "
+            f"{r['seeds']} seeds: success over all evals {r['success_all_evals_mean']:.3f} "
+            f"[{r['success_all_evals_low']:.3f}, {r['success_all_evals_high']:.3f}]"
+        )
+
+
+if __name__ == "__main__":
+    main()
