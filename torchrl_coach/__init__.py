@@ -7,6 +7,8 @@ The pieces, each usable on its own in a training loop of your own:
 * :class:`CorrectivePolicyLoss`: moves the policy towards ``clip(a + e h)``.
 * :class:`TeacherTransform`: writes the teacher's feedback at every env step.
 * :class:`CoachUpdater`: the D-COACH / BD-COACH update schedule.
+* :class:`NoisyTeacher`, :class:`TeacherNoise`: a teacher that makes mistakes.
+* :class:`InterventionPolicy`, :class:`HGDAggerUpdater`: HG-DAgger.
 """
 
 # MuJoCo reads MUJOCO_GL once, when torchrl first imports it: importing gl_backend fills in
@@ -21,8 +23,10 @@ import pandas  # noqa: F401
 
 from torchrl_coach.buffer import make_correction_buffer
 from torchrl_coach.corrective_loss import CorrectivePolicyLoss, corrective_target
+from torchrl_coach.hg_dagger import HGDAggerUpdater, InterventionPolicy
 from torchrl_coach.human_model_loss import HumanModelLoss
 from torchrl_coach.models import make_human_model, make_policy
+from torchrl_coach.teacher_noise import NoisyOracle, NoisyTeacher, TeacherNoise, with_noise
 from torchrl_coach.teacher_transform import TeacherTransform
 from torchrl_coach.teachers import Oracle, SimulatedTeacher, Teacher, feedback_probability
 from torchrl_coach.updater import METHODS, CoachUpdater, check_method
@@ -33,10 +37,15 @@ __all__ = [
     "METHODS",
     "CoachUpdater",
     "CorrectivePolicyLoss",
+    "HGDAggerUpdater",
     "HumanModelLoss",
+    "InterventionPolicy",
+    "NoisyOracle",
+    "NoisyTeacher",
     "Oracle",
     "SimulatedTeacher",
     "Teacher",
+    "TeacherNoise",
     "TeacherTransform",
     "check_method",
     "corrective_target",
@@ -44,4 +53,5 @@ __all__ = [
     "make_correction_buffer",
     "make_human_model",
     "make_policy",
+    "with_noise",
 ]
