@@ -1,0 +1,143 @@
+"""The robustness study: configs/experiment/robustness.yaml and recipes/robustness.py."""
+
+from __future__ import annotations
+
+import csv
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+from torchrl_coach.experiment import config_problems
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "recipes"))
+from robustness import read_seeds, summarize  # noqa: E402
+
+
+def compose_study(*overrides: str):
+    with initialize_config_dir(str(ROOT / "configs"), version_base="1.3"):
+        return compose("train", overrides=["+experiment=robustness", *overrides])
+
+
+@pytest.mark.parametrize("method", ["bd_coach", "d_coach"])
+def test_the_coach_cells_run_their_seeds_together_at_the_best_e_and_k(method):
+    cfg = compose_study(f"method={method}", "teacher.noise={direction_deg:30.0}")
+    assert config_problems(cfg) == []
+    assert cfg.num_seeds == 5 and cfg.error_magnitude == 0.1 and cfg.buffer_size == 15000
+    # the swept value merges into the node: the other models stay off
+    noise = OmegaConf.to_container(cfg.teacher.noise)
+    assert noise == {
+        "sign_flip": 0.0,
+        "direction_deg": 30.0,
+        "missed": 0.0,
+        "delay_steps": 0,
+        "action_std": 0.0,
+    }
+
+
+def test_the_sweep_holds_the_issues_levels():
+    with initialize_config_dir(str(ROOT / "configs"), version_base="1.3"):
+        cfg = compose("train", overrides=["+experiment=robustness"], return_hydra_config=True)
+    params = cfg.hydra.sweeper.params
+    levels = [level.strip("{}").split(":") for level in params["teacher.noise"].split("},{")]
+    assert [(k, float(v)) for k, v in levels] == [
+        ("sign_flip", 0.0), ("sign_flip", 0.1), ("sign_flip", 0.2), ("sign_flip", 0.3),
+        ("direction_deg", 30.0), ("direction_deg", 60.0),
+    ]  # fmt: skip
+    assert params["env"].split(",") == ["plate_slide", "drawer_open", "button_press_topdown"]
+
+
+def test_hg_dagger_runs_one_seed_per_job():
+    problems = config_problems(compose_study("method=hg_dagger"))
+    assert problems == [
+        "method=hg_dagger trains one seed per process (num_seeds=1); run seeds as a "
+        "multirun, e.g. -m seed=0,1,2,3,4."
+    ]
+    assert config_problems(compose_study("method=hg_dagger", "num_seeds=1", "seed=3")) == []
+
+
+def write_cell(folder: Path, name: str, method: str, noise: dict, seeds: dict[int, list[float]]):
+    folder.mkdir(parents=True, exist_ok=True)
+    cfg = {
+        "env": {"name": "plate_slide"},
+        "method": {"name": method},
+        "total_steps": 1000 * max(len(v) for v in seeds.values()),
+        "teacher": {"noise": {"sign_flip": 0.0, "direction_deg": 0.0, **noise}},
+    }
+    OmegaConf.save(OmegaConf.create(cfg), folder / f"{name}.yaml")
+    with (folder / f"{name}_seeds.csv").open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["seed", "step", "success_rate", "cumulative_corrections"] + (
+            ["teacher_wrong_correction_steps"] if noise else []
+        ))  # fmt: skip
+        for seed, curve in seeds.items():
+            for i, success in enumerate(curve):
+                wrong = [25 * (i + 1)] if noise else []
+                writer.writerow([seed, 1000 * (i + 1), success, 100 * (i + 1), *wrong])
+
+
+def test_the_summary_groups_seeds_by_method_model_and_level(tmp_path):
+    cells = tmp_path / "robustness" / "plate-slide"
+    write_cell(cells / "bd_coach", "sf0", "bd_coach", {}, {0: [0.0, 1.0], 1: [0.5, 0.5]})
+    write_cell(cells / "bd_coach", "sf0.2", "bd_coach", {"sign_flip": 0.2}, {0: [0.0, 0.5]})
+    # HG-DAgger: one seed per cell
+    write_cell(cells / "hg_dagger", "sf0_s0", "hg_dagger", {}, {0: [1.0, 1.0]})
+    write_cell(cells / "hg_dagger", "sf0_s1", "hg_dagger", {}, {1: [0.5, 1.0]})
+    groups = read_seeds([tmp_path])
+    # the noiseless cell is the level-0 point of every model
+    assert (
+        groups["plate-slide", "bd_coach", "sign_flip", 0.0, 2000]
+        == groups["plate-slide", "bd_coach", "direction_deg", 0.0, 2000]
+    )
+    assert sorted(groups["plate-slide", "hg_dagger", "sign_flip", 0.0, 2000]) == [0, 1]
+    rows = {(r["method"], r["noise"], r["level"]): r for r in summarize(groups, 200, 0)}
+    bd = rows["bd_coach", "sign_flip", 0.0]
+    # seeds' means over all evaluations: 0.5 and 0.5; finals 1.0 and 0.5
+    assert bd["success_all_evals_mean"] == 0.5 == bd["success_all_evals_low"]
+    assert bd["final_success_mean"] == 0.75 and bd["seeds"] == 2
+    assert bd["wrong_correction_steps_share"] == 0.0  # a perfect teacher is never wrong
+    noisy = rows["bd_coach", "sign_flip", 0.2]
+    assert noisy["success_all_evals_mean"] == 0.25 and noisy["wrong_correction_steps_share"] == 0.25
+    assert rows["hg_dagger", "sign_flip", 0.0]["success_all_evals_mean"] == 0.875
+    write_cell(cells / "hg_dagger", "again", "hg_dagger", {}, {1: [0.0, 0.0]})
+    with pytest.raises(ValueError, match="seed 1 of .* appears in two cells"):
+        read_seeds([tmp_path])
+
+
+def test_a_tiny_study_through_the_recipe(tmp_path):
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "osmesa")}
+    train = [
+        sys.executable, str(ROOT / "recipes" / "train.py"), "-m", "+experiment=robustness",
+        "env=plate_slide", "method=hg_dagger", "num_seeds=1", "seed=0,1",
+        "teacher.noise={sign_flip:0.3}", "total_steps=100", "eval_interval=50",
+        "eval_episodes=1", "env.max_episode_steps=50", "progress=false",
+        f"hydra.sweep.dir={tmp_path / 'multirun'}", f"grid.results_dir={tmp_path / 'results'}",
+    ]  # fmt: skip
+    proc = subprocess.run(train, capture_output=True, text=True, timeout=600, env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    published = sorted(
+        (tmp_path / "results" / "robustness" / "plate-slide" / "hg_dagger").glob("*_seeds.csv")
+    )
+    assert [p.name for p in published] == [
+        f"sf0.3_dir0.0_miss0.0_d0_std0.0_seed{s}_n1_seeds.csv" for s in (0, 1)
+    ]
+    out = tmp_path / "summary"
+    summary = [sys.executable, str(ROOT / "recipes" / "robustness.py"), str(tmp_path / "results"),
+               "--out", str(out), "--resamples", "100"]  # fmt: skip
+    proc = subprocess.run(summary, capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    with out.with_name("summary.csv").open(newline="") as f:
+        (row,) = list(csv.DictReader(f))
+    assert (row["method"], row["noise"], row["level"], row["seeds"]) == (
+        "hg_dagger",
+        "sign_flip",
+        "0.3000",
+        "2",
+    )
+    assert 0.0 < float(row["wrong_correction_steps_share"]) <= 1.0
+    assert out.with_name("summary.png").stat().st_size > 1000
