@@ -97,3 +97,35 @@ def test_short_hg_dagger_run_with_a_noisy_teacher(tmp_path):
     assert all(0.0 <= r["feedback_rate"] <= 100.0 for r in episodes.values())
     policy, human_model, meta = load_policy(tmp_path)
     assert meta["method"] == "hg_dagger" and human_model is None
+
+
+def test_the_teacher_hears_each_episode_start(tmp_path):
+    from hydra import compose, initialize_config_dir
+    from test_teacher_noise import CONFIGS
+
+    from torchrl_coach.experiment import build_run, make_collector
+
+    with initialize_config_dir(config_dir=CONFIGS, version_base="1.3"):
+        cfg = compose(
+            "train",
+            overrides=[
+                "method=hg_dagger",
+                "env.max_episode_steps=20",
+                "teacher.noise.delay_steps=3",
+            ],
+        )
+    run = build_run(cfg)
+    resets = []
+    reset = run.teacher.reset
+    run.teacher.reset = lambda mask=None: (resets.append(run.teacher.teacher.t), reset(mask))
+    collector = make_collector(run, 45)
+    given = []
+    for data in collector:
+        given.append(bool(data[INTERVENED_KEY].any()))
+        run.updater.step(data)
+    collector.shutdown()
+    # episodes of 20 steps start at teacher steps 0, 20 and 40; the delayed feedback of an
+    # episode's last steps is dropped, so no intervention in any episode's first 3 steps
+    assert resets == [0, 20, 40]
+    assert not any(given[0:3] + given[20:23] + given[40:43])
+    assert run.teacher.teacher.t == 45 and any(given)

@@ -34,6 +34,8 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torchrl.data import Categorical, Composite, TensorDictReplayBuffer, TensorSpec
+from torchrl.envs.transforms import Transform
+from torchrl.envs.transforms.utils import _get_reset
 
 from torchrl_coach import settings
 from torchrl_coach.dagger import DAggerLearner
@@ -110,6 +112,28 @@ class InterventionPolicy(TensorDictModuleBase):
         tensordict.set(self.action_key, torch.where(intervene.unsqueeze(-1), given, learner))
         tensordict.set(INTERVENED_KEY, intervene)
         return tensordict
+
+
+class EpisodeStartTransform(Transform):
+    """Calls the teacher's ``reset`` hook when an episode starts, and does nothing else.
+
+    HG-DAgger's teacher judges the step inside the policy, not in a
+    :class:`~torchrl_coach.TeacherTransform`, which is what calls the hook in the COACH runs:
+    a stateful oracle restarts and a delayed feedback on the last episode is discarded.
+    """
+
+    def __init__(self, teacher: Teacher) -> None:
+        super().__init__(in_keys=[], out_keys=[])
+        self.teacher = teacher
+
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
+        mask = None
+        if tensordict is not None and tensordict_reset.batch_dims:
+            mask = _get_reset(self.parent.reset_keys[0], tensordict)
+        self.teacher.reset(mask)
+        return tensordict_reset
 
 
 class HGDAggerUpdater:

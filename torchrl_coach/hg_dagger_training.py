@@ -25,7 +25,7 @@ from torchrl_coach.experiment import (
     make_simulated_teacher,
     run_meta,
 )
-from torchrl_coach.hg_dagger import HGDAggerUpdater, InterventionPolicy
+from torchrl_coach.hg_dagger import EpisodeStartTransform, HGDAggerUpdater, InterventionPolicy
 from torchrl_coach.models import make_policy
 from torchrl_coach.teacher_noise import recording_oracle
 from torchrl_coach.teachers import Teacher
@@ -39,7 +39,8 @@ def build_hg_dagger_run(cfg: DictConfig, *, teacher: Teacher | None = None) -> R
         teacher = make_simulated_teacher(cfg, seed)
     oracle = recording_oracle(teacher, [seed])
     env_factory = base_env_factory(cfg, seed)
-    env = TransformedEnv(env_factory())  # no TeacherTransform: the teacher acts in the policy
+    # no TeacherTransform: the teacher judges in the policy; only its episode-start hook here
+    env = TransformedEnv(env_factory(), EpisodeStartTransform(teacher))
     eval_env = make_base_env(cfg, seed + EVAL_SEED_OFFSET)
     observation_dim = env.observation_spec["observation"].shape[-1]
     action_dim = env.action_spec.shape[-1]
