@@ -32,7 +32,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 from plot import LABEL, STYLE, finish_panel, save_figure, selected_runs  # noqa: E402
 
-from torchrl_coach.results import (  # noqa: E402
+from torchrl_coach.runs.results import (  # noqa: E402
     Group,
     bootstrap_interval,
     find_runs,

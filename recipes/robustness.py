@@ -3,14 +3,14 @@
     python recipes/robustness.py results/grid/robustness --out results/robustness
 
 Reads the grid cells that ``configs/experiment/robustness.yaml`` published (each cell's
-``<cell>.yaml`` and ``<cell>_seeds.csv``, torchrl_coach/grid.py) under the given folders,
+``<cell>.yaml`` and ``<cell>_seeds.csv``, torchrl_coach/runs/grid.py) under the given folders,
 groups their seeds by task, method, noise model, level and training length, and writes:
 
 * ``<out>.csv``: per group, the mean over seeds of each seed's mean success over all its
   evaluations, and of its final success, each with its 95 % percentile bootstrap interval
   (``--resamples`` resamples of the seeds), the corrections (interventions for HG-DAgger) at
   the last evaluation, and the share of them the noise made wrong (a dimension whose sign
-  differs from the noiseless ``a* - a``, torchrl_coach/teacher_noise.py);
+  differs from the noiseless ``a* - a``, torchrl_coach/teachers/noise.py);
 * ``<out>_seeds.csv``: the same per seed;
 * ``<out>.png/.pdf``: mean success over all evaluations against the level, one panel per
   task and noise model, one line per method, the bootstrap intervals as error bars.
@@ -34,7 +34,7 @@ import torch  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 from plot import LABEL, STYLE, finish_panel, save_figure  # noqa: E402
 
-from torchrl_coach.results import bootstrap_interval  # noqa: E402
+from torchrl_coach.runs.results import bootstrap_interval  # noqa: E402
 
 #: The noise models the study sweeps, in the figure's column order, with their axis labels.
 MODELS = {

@@ -1,4 +1,4 @@
-"""HG-DAgger (torchrl_coach/hg_dagger.py): the schedule step by step, and a short run through
+"""HG-DAgger (torchrl_coach/trainers/hg_dagger.py): the schedule step by step, and a short run through
 recipes/train.py on plate-slide."""
 
 import math
@@ -9,16 +9,16 @@ from test_recipe import train
 from torchrl.data import Bounded
 
 from torchrl_coach import Oracle, SimulatedTeacher, make_correction_buffer, make_policy
-from torchrl_coach.dagger import DAggerLearner
-from torchrl_coach.experiment import load_policy
-from torchrl_coach.hg_dagger import (
+from torchrl_coach.runs.experiment import load_policy
+from torchrl_coach.runs.tracking import read_scalars
+from torchrl_coach.teachers.noise import recording_oracle
+from torchrl_coach.trainers.dagger import DAggerLearner
+from torchrl_coach.trainers.hg_dagger import (
     INTERVENED_KEY,
     LEARNER_ACTION_KEY,
     HGDAggerUpdater,
     InterventionPolicy,
 )
-from torchrl_coach.teacher_noise import recording_oracle
-from torchrl_coach.tracking import read_scalars
 
 
 class Target(Oracle):
@@ -103,7 +103,7 @@ def test_the_teacher_hears_each_episode_start(tmp_path):
     from hydra import compose, initialize_config_dir
     from test_teacher_noise import CONFIGS
 
-    from torchrl_coach.experiment import build_run, make_collector
+    from torchrl_coach.runs.experiment import build_run, make_collector
 
     with initialize_config_dir(config_dir=CONFIGS, version_base="1.3"):
         cfg = compose(

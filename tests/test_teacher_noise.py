@@ -1,4 +1,4 @@
-"""Teacher noise models (torchrl_coach/teacher_noise.py): each model against its definition,
+"""Teacher noise models (torchrl_coach/teachers/noise.py): each model against its definition,
 seeded streams, checkpointed state, statistics and config checks."""
 
 import math
@@ -10,16 +10,15 @@ from hydra import compose, initialize_config_dir
 from tensordict import TensorDict
 
 from torchrl_coach import Oracle, SimulatedTeacher
-from torchrl_coach.dagger import make_expert
 from torchrl_coach.envs import make_env
-from torchrl_coach.experiment import (
+from torchrl_coach.runs.experiment import (
     build_run,
     config_problems,
     make_simulated_teacher,
     restore_run_state,
     save_run_state,
 )
-from torchrl_coach.teacher_noise import (
+from torchrl_coach.teachers.noise import (
     NOISE_SEED_OFFSET,
     NoisyTeacher,
     TeacherNoise,
@@ -27,6 +26,7 @@ from torchrl_coach.teacher_noise import (
     teacher_noise,
     with_noise,
 )
+from torchrl_coach.trainers.dagger import make_expert
 
 CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")
 

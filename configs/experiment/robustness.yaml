@@ -2,18 +2,18 @@
 # The robustness study (docs/robustness.md): mean success over all evaluations against the
 # teacher's noise level, for BD-COACH, D-COACH and HG-DAgger on the three Meta-World tasks,
 # relative observations, the thesis' simulated teacher with one noise model at a time
-# (torchrl_coach/teacher_noise.py): a wrong sign per dimension with probability 0, 0.1, 0.2, 0.3,
+# (torchrl_coach/teachers/noise.py): a wrong sign per dimension with probability 0, 0.1, 0.2, 0.3,
 # or the oracle's difference rotated by 30 or 60 degrees (0 degrees is the noiseless cell, shared).
 #
 #   python recipes/train.py -m +experiment=robustness             # BD-COACH, D-COACH: 36 jobs of 5 seeds
 #   python recipes/train.py -m +experiment=robustness method=hg_dagger num_seeds=1 seed=0,1,2,3,4
 #   python -m torchrl_coach.robustness results/grid/robustness --out results/robustness
 #
-# The COACH methods train their 5 seeds in one process (torchrl_coach/vectorized.py); HG-DAgger
+# The COACH methods train their 5 seeds in one process (torchrl_coach/trainers/vectorized.py); HG-DAgger
 # has no many-seed engine and runs one seed per job (the second command, 90 jobs). Both write
 # to the same grid: a finished cell is skipped when a command runs again, a stopped one
 # continues from its checkpoint, and each finished cell's tables go to
-# results/grid/robustness/<task>/<method>/ (torchrl_coach/grid.py).
+# results/grid/robustness/<task>/<method>/ (torchrl_coach/runs/grid.py).
 # A command-line value of a swept key replaces its sweep, e.g. `env=plate_slide` runs one task,
 # `teacher.noise={sign_flip:0.1}` one noise level.
 #
@@ -56,7 +56,7 @@ logger:
 hydra:
   callbacks:
     publish_cell:
-      _target_: torchrl_coach.grid.PublishCell
+      _target_: torchrl_coach.runs.grid.PublishCell
   sweeper:
     params:                  # a dict value merges into teacher.noise: the other models stay at 0
       teacher.noise: "{sign_flip:0.0},{sign_flip:0.1},{sign_flip:0.2},{sign_flip:0.3},{direction_deg:30.0},{direction_deg:60.0}"

@@ -1,4 +1,4 @@
-# HG-DAgger (Kelly et al., 2019; torchrl_coach/hg_dagger.py): the simulated teacher intervenes
+# HG-DAgger (Kelly et al., 2019; torchrl_coach/trainers/hg_dagger.py): the simulated teacher intervenes
 # where it would correct (teacher.alpha, tau, epsilon, noise), its action (the oracle's, clipped
 # to the action bounds) is executed and stored with the state in the aggregated data set, and
 # the policy is regressed on it (TorchRL's BCLoss) at each intervention and every
