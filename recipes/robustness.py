@@ -107,11 +107,12 @@ def read_seeds(folders: list[Path]) -> dict[tuple, dict[int, dict[str, float]]]:
 
 
 def summarize(groups, resamples: int, seed: int) -> list[dict]:
-    g = torch.Generator().manual_seed(seed)
     rows = []
     for key in sorted(groups):
         task, method, model, level, total = key
         seeds = groups[key]
+        # one resampling stream per group: a group's interval does not move as cells are added
+        g = torch.Generator().manual_seed(seed)
         all_m, all_lo, all_hi = bootstrap_interval([v["all"] for v in seeds.values()], resamples, g)
         fin_m, fin_lo, fin_hi = bootstrap_interval(
             [v["final"] for v in seeds.values()], resamples, g
