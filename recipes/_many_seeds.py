@@ -32,6 +32,7 @@ from torchrl_coach.runs.many_seeds import (
     save_run_models,
 )
 from torchrl_coach.runs.tracking import finish, log_metrics, make_loggers
+from torchrl_coach.teachers.noise import noise_metrics
 
 
 def _std(values: torch.Tensor) -> float:
@@ -188,6 +189,7 @@ def train_many_seeds(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                         "cumulative_corrections": int(updater.counts["corrections"][r]),
                         "buffer_size": int(lengths[r]),
                         "feedback_probability": run.teacher.probability(),
+                        **noise_metrics(run.teacher, r),  # teacher.noise's counts
                         **{k: float(v[r]) for k, v in mean_losses.items()},
                         "wall_time": wall,
                     }

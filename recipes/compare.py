@@ -38,6 +38,7 @@ from plot import LABEL, STYLE, finish_panel, save_figure, selected_runs  # noqa:
 from torchrl_coach.runs.results import (  # noqa: E402
     Group,
     SeedCurve,
+    bootstrap_interval,
     find_runs,
     group_of,
     published_seed_curves,
@@ -46,19 +47,6 @@ from torchrl_coach.runs.results import (  # noqa: E402
 )
 
 EFFORT_LEVELS = (500, 1000, 2000, 3000, 5000, 7500, 10000, 15000, 20000, 30000, 50000, 75000)
-
-
-def bootstrap_interval(
-    values: list[float], resamples: int, generator: torch.Generator
-) -> tuple[float, float, float]:
-    """``(mean, low, high)``: the mean and its 95 % percentile bootstrap interval."""
-    x = torch.tensor(values, dtype=torch.float64)
-    if x.numel() == 1:
-        return float(x[0]), float(x[0]), float(x[0])
-    index = torch.randint(0, x.numel(), (resamples, x.numel()), generator=generator)
-    means = x[index].mean(-1)
-    low, high = torch.quantile(means, torch.tensor([0.025, 0.975], dtype=torch.float64))
-    return float(x.mean()), float(low), float(high)
 
 
 def per_seed_curves(runs: list[Path]) -> dict[Group, list[SeedCurve]]:

@@ -37,7 +37,7 @@ from torchrl_coach.runs.grid import grid_cell
 from torchrl_coach.runs.interrupt import StopRequest
 from torchrl_coach.runs.tracking import finish, log_metrics, make_loggers
 from torchrl_coach.runs.video import check_video_config, make_eval_video
-from torchrl_coach.teachers.simulated import SimulatedTeacher
+from torchrl_coach.teachers.noise import noise_metrics
 
 RESUMABLE_OVERRIDES = ("total_steps", "progress", "eval_interval", "checkpoint")
 log = logging.getLogger(__name__)
@@ -147,8 +147,9 @@ def main(cfg: DictConfig) -> dict:
                     "eval/wall_time": time.perf_counter() - start,
                     **{f"eval/{k}": v for k, v in run.updater.pop_losses().items()},
                 }
-                if isinstance(run.teacher, SimulatedTeacher):
+                if hasattr(run.teacher, "probability"):  # P_h of a simulated teacher, noisy or not
                     metrics["eval/feedback_probability"] = run.teacher.probability()
+                metrics.update({f"eval/{k}": v for k, v in noise_metrics(run.teacher).items()})
                 log_metrics(loggers, metrics, step)
                 if video is not None:
                     video.maybe_record(run.policy, step)

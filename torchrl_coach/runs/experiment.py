@@ -18,7 +18,7 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModule
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torchrl.collectors import Collector
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.envs import EnvBase, TransformedEnv
@@ -34,15 +34,17 @@ from torchrl_coach.envs.transforms.teacher import TeacherTransform
 from torchrl_coach.modules.models import make_human_model, make_policy
 from torchrl_coach.runs.checkpoint import load_checkpoint, save_checkpoint
 from torchrl_coach.runs.tracking import logger_problems
+from torchrl_coach.teachers.noise import noise_problems, with_noise
 from torchrl_coach.teachers.simulated import SimulatedTeacher, Teacher
 from torchrl_coach.trainers.dagger import dagger_problems
+from torchrl_coach.trainers.hg_dagger import hg_dagger_problems
 from torchrl_coach.trainers.updater import METHODS, CoachUpdater, check_method
 
 EVAL_SEED_OFFSET = 1_000_003
 LOGGERS = ("csv", "wandb")
 BATCHED = ("serial", "parallel")  # num_seeds > 1: TorchRL SerialEnv or ParallelEnv
-#: The recipe's methods: the CoachUpdater's, and DAgger (Algorithm 1, its own loop).
-RECIPE_METHODS = (*METHODS, "dagger")
+#: The recipe's methods: the CoachUpdater's, DAgger (Algorithm 1, its own loop) and HG-DAgger.
+RECIPE_METHODS = (*METHODS, "dagger", "hg_dagger")
 
 
 def check_recipe_method(method: str) -> str:
@@ -74,7 +76,9 @@ def config_problems(cfg: DictConfig, *, min_eval_interval: int = 1) -> list[str]
     method = _checked(problems, check_recipe_method, cfg.method.name)
     if method == "dagger":
         problems += dagger_problems(cfg)
-    if method in ("coach", "dagger") and cfg.teacher.kind != "simulated":
+    if method == "hg_dagger":
+        problems += hg_dagger_problems(cfg)
+    if method in ("coach", "dagger", "hg_dagger") and cfg.teacher.kind != "simulated":
         problems.append(
             f"method={method} runs with the simulated teacher (recipes/train.py), "
             f"not teacher={cfg.teacher.kind!r}."
@@ -115,6 +119,7 @@ def config_problems(cfg: DictConfig, *, min_eval_interval: int = 1) -> list[str]
         from torchrl_coach.envs.kuka.person_teacher import person_teacher_problems
 
         problems += person_teacher_problems(cfg)
+    problems += noise_problems(cfg)
     if cfg.get("overlap", False) is True and cfg.get("batched_env", "serial") == "parallel":
         problems.append(
             "overlap=true steps the envs in one second process; batched_env=parallel steps "
@@ -158,7 +163,7 @@ def make_simulated_teacher(cfg: DictConfig, seed: int | list[int]) -> Teacher:
     if cfg.teacher.kind == "person":
         from torchrl_coach.envs.kuka.person_teacher import make_person_teacher
 
-        return make_person_teacher(cfg, seed)
+        return with_noise(make_person_teacher(cfg, seed), cfg.teacher.get("noise"), seed)
     if cfg.teacher.kind != "simulated":
         raise ValueError(
             f"teacher={cfg.teacher.kind!r}: a training run's teacher is simulated; choose "
@@ -169,13 +174,14 @@ def make_simulated_teacher(cfg: DictConfig, seed: int | list[int]) -> Teacher:
         "simulated teacher: teacher.oracle_action=%s, alpha=%s, tau=%s, epsilon=%s",
         *(oracle_action, cfg.teacher.alpha, cfg.teacher.tau, cfg.teacher.epsilon),
     )
-    return SimulatedTeacher(
+    teacher = SimulatedTeacher(
         make_oracle(cfg.env.name, oracle_action=oracle_action),
         alpha=float(cfg.teacher.alpha),
         tau=float(cfg.teacher.tau),
         epsilon=float(cfg.teacher.epsilon),
         seed=seed,
     )
+    return with_noise(teacher, cfg.teacher.get("noise"), seed)  # itself when noise is off
 
 
 @dataclass
@@ -192,6 +198,9 @@ class Run:
     meta: dict[str, Any]
     #: makes another copy of ``env``'s base env (same task, seed, options); picklable
     env_factory: partial | None = None
+    #: what acts in ``env`` during training, where it is not ``policy`` (HG-DAgger's teacher
+    #: takes over); ``policy`` alone is evaluated and saved
+    acting_policy: TensorDictModuleBase | None = None
 
 
 def _kuka(cfg: DictConfig) -> str:
@@ -217,6 +226,10 @@ def build_run(
 ) -> Run:
     """Makes the env (with its teacher), the networks, the buffer and the updater."""
     validate_config(cfg)
+    if cfg.method.name == "hg_dagger":
+        from torchrl_coach.runs.hg_dagger_training import build_hg_dagger_run
+
+        return build_hg_dagger_run(cfg, teacher=teacher)
     torch.manual_seed(int(cfg.seed))
     if teacher is None:
         teacher = make_simulated_teacher(cfg, int(cfg.seed))
@@ -270,7 +283,7 @@ def make_collector(run: Run, total_steps: int) -> Collector:
     """
     return Collector(
         run.env,
-        run.policy,
+        run.policy if run.acting_policy is None else run.acting_policy,
         frames_per_batch=1,
         total_frames=int(total_steps),
         return_same_td=True,

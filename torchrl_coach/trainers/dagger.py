@@ -40,6 +40,7 @@ from torchrl.envs.transforms.utils import _get_reset
 from torchrl.objectives import BCLoss
 
 from torchrl_coach.envs import make_oracle
+from torchrl_coach.teachers.noise import noisy_oracle
 from torchrl_coach.teachers.simulated import Oracle
 
 BETA_SCHEDULES = ("decay", "constant")
@@ -160,7 +161,9 @@ def make_expert(cfg: DictConfig) -> Oracle:
     which action it reports (raw, clipped or normalized), as for
     :func:`~torchrl_coach.runs.experiment.make_simulated_teacher`.
     """
-    return make_oracle(cfg.env.name, oracle_action=str(cfg.teacher.get("oracle_action", "raw")))
+    oracle = make_oracle(cfg.env.name, oracle_action=str(cfg.teacher.get("oracle_action", "raw")))
+    # teacher.noise.action_std: Gaussian noise on the expert's labels (and actions it executes)
+    return noisy_oracle(oracle, cfg.teacher.get("noise"), int(cfg.seed))
 
 
 class ExpertLabelTransform(Transform):
@@ -320,20 +323,23 @@ class DAggerLearner:
         self.counts["labels"] += flat.numel()
         return flat.numel()
 
+    def update(self) -> torch.Tensor:
+        """One Adam step of the regression on a mini-batch of ``D``; returns its loss."""
+        loss = self.loss(self.dataset.sample())["loss_bc"]
+        self.optimizer.zero_grad()
+        loss.backward()
+        self.optimizer.step()
+        self.counts["updates"] += 1
+        return loss.detach()
+
     def train(self) -> float:
         """Line 13: ``epochs`` passes over ``D``; returns the mean loss of the mini-batches."""
         total, n = torch.zeros(()), 0
         for _ in range(self.epochs):
             # one epoch: the sampler without replacement runs out after ceil(|D| / batch)
             for _ in range(math.ceil(len(self.dataset) / self.dataset.batch_size)):
-                batch = self.dataset.sample()
-                loss = self.loss(batch)["loss_bc"]
-                self.optimizer.zero_grad()
-                loss.backward()
-                self.optimizer.step()
-                total += loss.detach()
+                total += self.update()
                 n += 1
-        self.counts["updates"] += n
         self.counts["iterations"] += 1
         return float(total) / max(n, 1)
 
