@@ -244,8 +244,9 @@ def test_experiment_config_sets_project_group_and_tags():
     assert cfg.logger.project == "mine" and list(cfg.logger.tags) == ["fig5_1"]
     cfg = compose_train("logger=wandb", "logger.group=g", "logger.entity=lab", "logger.tags=[x]")
     assert (cfg.logger.group, cfg.logger.entity, list(cfg.logger.tags)) == ("g", "lab", ["x"])
+    # a KUKA task's K is the thesis' 10000 (configs/env/kuka_push_box.yaml)
     assert cell_name(compose_train("env=kuka_push_box", "error_magnitude=[0.5,0.3]")) == (
-        "kuka-push-box/bd_coach/e0.5-0.3_K15000"
+        "kuka-push-box/bd_coach/e0.5-0.3_K10000"
     )
 
 
