@@ -1,8 +1,8 @@
 """Wall time of the same training in two source trees, side by side (before/after a change).
 
     git archive <old commit> | tar -x -C /tmp/old
-    python benchmarks/bench_trees.py /tmp/old . --repeats 3 -- total_steps=3000
-    python benchmarks/bench_trees.py /tmp/old . --repeats 2 -- num_seeds=16 total_steps=1000
+    python benchmarks/bench_trees.py /tmp/old . --repeats 3 total_steps=3000
+    python benchmarks/bench_trees.py /tmp/old . --repeats 2 num_seeds=16 total_steps=1000
 
 Runs ``recipes/train.py <overrides>`` of each tree as a whole process (imports included), the
 trees alternating within each repetition so that a change of the machine's load falls on both,
@@ -43,8 +43,8 @@ def main() -> None:
     parser.add_argument("old", type=Path, help="the tree before the change")
     parser.add_argument("new", type=Path, help="the tree after the change")
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("overrides", nargs="*", help="recipe overrides, after --")
-    args = parser.parse_args()
+    parser.add_argument("overrides", nargs="*", help="recipe overrides (key=value)")
+    args = parser.parse_intermixed_args()  # overrides may follow --repeats
     if args.repeats < 1:
         parser.error(f"--repeats must be >= 1, got {args.repeats}.")
     trees = {"old": args.old.resolve(), "new": args.new.resolve()}

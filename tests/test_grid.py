@@ -136,6 +136,15 @@ def test_where_results_are_written_is_not_part_of_a_cell():
         )
         == []
     )
+    # a teacher without noise is the teacher of cells made before teacher.noise existed
+    quiet = dict(base, teacher={"kind": "simulated", "noise": {"sign_flip": 0.0, "missed": 0}})
+    before = dict(base, teacher={"kind": "simulated"})
+    noisy = dict(base, teacher={"kind": "simulated", "noise": {"sign_flip": 0.1, "missed": 0}})
+    settings = [experiment_settings(OmegaConf.create(c)) for c in (quiet, before, noisy)]
+    assert _differences(settings[1], settings[0]) == []
+    assert _differences(settings[1], settings[2]) == [
+        "teacher.noise: None there, {'sign_flip': 0.1, 'missed': 0} now"
+    ]
     changed = dict(other, error_magnitude=1.0)
     assert _differences(
         experiment_settings(OmegaConf.create(base)), experiment_settings(OmegaConf.create(changed))
