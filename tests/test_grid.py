@@ -128,7 +128,13 @@ def test_where_results_are_written_is_not_part_of_a_cell():
     from torchrl_coach.runs.grid import _differences, experiment_settings
 
     base = {"error_magnitude": 0.1, "logger": {"kind": "csv", "group": None}, "progress": True}
-    other = {"error_magnitude": 0.1, "logger": {"kind": "wandb", "group": "g"}, "progress": False}
+    # overlap=true trains the same tensors (tests/test_vectorized_steps.py): not another cell
+    other = {
+        "error_magnitude": 0.1,
+        "logger": {"kind": "wandb", "group": "g"},
+        "progress": False,
+        "overlap": True,
+    }
     assert (
         _differences(
             experiment_settings(OmegaConf.create(base)),

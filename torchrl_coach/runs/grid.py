@@ -45,10 +45,11 @@ log = logging.getLogger(__name__)
 
 #: Settings that may differ between the runs of one cell (how it is run, not what is run).
 #: (``best`` only routes fig5_3's e and K, which are compared themselves; ``logger`` and
-#: ``video`` say where results are written and shown, which changes no tensor of the training.)
+#: ``video`` say where results are written and shown, which changes no tensor of the training;
+#: ``overlap`` gives the same tensors bit for bit, tests/test_vectorized_steps.py.)
 NOT_THE_EXPERIMENT = (
     "progress", "resume", "num_threads", "batched_env", "checkpoint", "grid", "best",
-    "logger", "video",
+    "logger", "video", "overlap",
 )  # fmt: skip
 #: Evaluation columns of ``<cell>_seeds.csv``.
 SEED_COLUMNS = (
