@@ -37,6 +37,7 @@ from torchrl_coach.runs.grid import grid_cell
 from torchrl_coach.runs.interrupt import StopRequest
 from torchrl_coach.runs.tracking import finish, log_metrics, make_loggers
 from torchrl_coach.runs.video import check_video_config, make_eval_video
+from torchrl_coach.settings import teacher_as_saved
 from torchrl_coach.teachers.noise import noise_metrics
 
 RESUMABLE_OVERRIDES = ("total_steps", "progress", "eval_interval", "checkpoint")
@@ -49,9 +50,8 @@ def resumed_config(cfg: DictConfig) -> DictConfig:
     if not path.is_file():
         raise ValueError(f"resume={cfg.resume}: no config.yaml there; is it a run folder?")
     started = OmegaConf.load(path)
-    teacher = started.get("teacher") or {}
-    if teacher.get("kind") == "simulated" and "oracle_action" not in teacher:
-        started.teacher.oracle_action = "clipped"  # what ran before the setting existed
+    if started.get("teacher") is not None:  # a run saved before a teacher setting existed
+        started.teacher = teacher_as_saved(started.teacher)
     # Merged over today's defaults: keys added since the run started keep their defaults. Not
     # in struct mode: the run's task may carry keys today's default task has not.
     saved = OmegaConf.merge(OmegaConf.create(OmegaConf.to_container(cfg)), started)

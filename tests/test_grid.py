@@ -151,6 +151,11 @@ def test_where_results_are_written_is_not_part_of_a_cell():
     assert _differences(settings[1], settings[2]) == [
         "teacher.noise: None there, {'sign_flip': 0.1, 'missed': 0} now"
     ]
+    # a cell made before teacher.oracle_action existed compared the clipped oracle
+    raw = experiment_settings(
+        OmegaConf.create(dict(quiet, teacher={**quiet["teacher"], "oracle_action": "raw"}))
+    )
+    assert _differences(settings[1], raw) == ["teacher.oracle_action: 'clipped' there, 'raw' now"]
     changed = dict(other, error_magnitude=1.0)
     assert _differences(
         experiment_settings(OmegaConf.create(base)), experiment_settings(OmegaConf.create(changed))

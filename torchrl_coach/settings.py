@@ -191,6 +191,30 @@ def seed(value: Any, name: str = "seed") -> int:
     return v
 
 
+def teacher_as_saved(teacher: Any) -> dict[str, Any]:
+    """A run's ``teacher:`` config with the settings added after runs were first saved made
+    canonical, so that a config saved before a setting existed reads as what then ran.
+
+    * ``oracle_action`` (simulated teacher): absent means ``"clipped"``, the only comparison
+      there was before the setting existed (the thesis' ``raw`` is today's default);
+    * ``noise``: every level 0 is the noiseless teacher, which is what a config without
+      ``noise`` ran, so it is dropped.
+
+    The one rule for resuming a run, labelling a run's results and matching grid cells.
+    """
+    if teacher is None:
+        return {}
+    plain = (
+        OmegaConf.to_container(teacher, resolve=True) if OmegaConf.is_config(teacher) else teacher
+    )
+    out = dict(plain)
+    if out.get("kind") == "simulated":
+        out.setdefault("oracle_action", "clipped")
+    if isinstance(out.get("noise"), dict) and not any(out["noise"].values()):
+        del out["noise"]
+    return out
+
+
 __all__ = [
     "action_noise_std",
     "alpha",
@@ -213,4 +237,5 @@ __all__ = [
     "reaction_delay",
     "seed",
     "tau",
+    "teacher_as_saved",
 ]

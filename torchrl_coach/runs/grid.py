@@ -40,6 +40,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from torchrl_coach.runs import results
 from torchrl_coach.runs.tracking import read_scalars
+from torchrl_coach.settings import teacher_as_saved
 
 log = logging.getLogger(__name__)
 
@@ -69,12 +70,8 @@ SEED_COLUMNS = (
 def experiment_settings(cfg: DictConfig) -> dict[str, Any]:
     """What defines a cell's training: the config without ``hydra`` and :data:`NOT_THE_EXPERIMENT`."""
     plain = OmegaConf.to_container(cfg, resolve=True)
-    teacher = plain.get("teacher")
-    if isinstance(teacher, dict) and isinstance(teacher.get("noise"), dict):
-        if not any(teacher["noise"].values()):
-            # every level 0 is the teacher of the cells made before ``teacher.noise`` existed
-            teacher = {k: v for k, v in teacher.items() if k != "noise"}
-            plain = {**plain, "teacher": teacher}
+    if plain.get("teacher") is not None:  # a cell made before a teacher setting existed
+        plain["teacher"] = teacher_as_saved(plain["teacher"])
     return {k: v for k, v in plain.items() if k not in NOT_THE_EXPERIMENT and k != "hydra"}
 
 

@@ -20,6 +20,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from torchrl_coach.runs.tracking import LOG_SUBDIR, read_scalars
 from torchrl_coach.runs.wandb_runs import WandbRun
+from torchrl_coach.settings import teacher_as_saved
 
 #: A run folder, or a run read from W&B (an offline run file or a CSV export)
 Run = Path | WandbRun
@@ -39,10 +40,8 @@ def oracle_action_of(cfg: DictConfig) -> str | None:
 
     Runs saved before the setting existed compared the clipped oracle.
     """
-    teacher = cfg.get("teacher") or {}
-    if teacher.get("kind") != "simulated":
-        return None
-    return str(teacher.get("oracle_action", "clipped"))
+    teacher = teacher_as_saved(cfg.get("teacher"))
+    return str(teacher["oracle_action"]) if teacher.get("kind") == "simulated" else None
 
 
 def noise_of(cfg: DictConfig) -> str:
