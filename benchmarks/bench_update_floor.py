@@ -77,7 +77,8 @@ def main() -> None:
     torch.set_num_threads(1)
     n = args.seeds
     cfg = config(f"num_seeds={n}")
-    obs_dim, act_dim = 39, 4  # Meta-World's observation and action (relative or absolute)
+    # the thesis' Meta-World observation (metaworld.observation_from_state) and action
+    obs_dim, act_dim = (6 if cfg.observation == "relative" else 9), 4
     hm_cells, pol_cells = list(cfg.human_model_cells), list(cfg.policy_cells)
     human_models = StackedMLP(
         [make_human_model(obs_dim, act_dim, num_cells=hm_cells) for _ in range(n)]
