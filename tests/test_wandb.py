@@ -332,3 +332,47 @@ def test_a_resumed_run_continues_its_wandb_run(tmp_path):
     assert aliases == [{"latest", "step300"}, {"latest", "step600"}]
     steps = [row[STEP_KEY] for row in run.history]
     assert steps == sorted(set(steps))
+
+
+def _log_file(records: list[bytes]) -> bytes:
+    """A ``.wandb`` file's bytes as LevelDB's log writer lays them out (blocks of 32 KiB)."""
+    import struct
+    import zlib
+
+    out = bytearray(struct.pack("<4sHB", b":W&B", 0xBEE1, 0))
+    for record in records:
+        rest, first = record, True
+        while True:
+            left = 32768 - len(out) % 32768
+            if left < 7:
+                out += bytes(left)  # the block's zero trailer
+                continue
+            chunk, rest = rest[: left - 7], rest[left - 7 :]
+            kind = (1 if not rest else 2) if first else (4 if not rest else 3)
+            out += struct.pack(
+                "<IHB", zlib.crc32(chunk, zlib.crc32(bytes([kind]))), len(chunk), kind
+            )
+            out += chunk
+            first = False
+            if not rest:
+                break
+    return bytes(out)
+
+
+def test_run_file_records_split_across_blocks_are_joined(tmp_path):
+    from torchrl_coach.runs.wandb_runs import _log_records
+
+    # one record in a block, one over three blocks, one that ends 3 bytes before its block's
+    # end (so the next one starts the next block, after a zero trailer)
+    records = [b"a" * 100, bytes(range(256)) * 300, b"b" * 21359, b"c" * 50]
+    data = _log_file(records)
+    assert data[3 * 32768 - 3 : 3 * 32768] == bytes(3) and len(data) == 3 * 32768 + 7 + 50
+    assert _log_records(data, tmp_path / "run.wandb") == records
+    # a file cut off in its last record (a run still writing) gives the complete ones
+    assert _log_records(data[: len(data) - 10], tmp_path / "run.wandb") == records[:3]
+    broken = bytearray(data)
+    broken[7 + 7 + 5] ^= 1  # a byte of the first record's data
+    with pytest.raises(ValueError, match="checksum"):
+        _log_records(bytes(broken), tmp_path / "run.wandb")
+    with pytest.raises(ValueError, match="not a W&B run file"):
+        _log_records(b"PK\x03\x04" + data[4:], tmp_path / "run.wandb")

@@ -3,7 +3,8 @@
 ``logger=wandb`` without credentials writes each run as
 ``<run folder>/wandb/offline-run-<date>-<id>/run-<id>.wandb``, the records the W&B
 SDK would upload (config, history rows, metric definitions, artifacts). They are
-read here with the SDK's own reader (``wandb.sdk.internal.datastore``), so that
+read here (:func:`read_wandb_file`: the file's record log, then W&B's own protobuf
+``Record`` for each record), so that
 ``recipes/plot.py`` draws the thesis' figures from W&B runs, and the tests check
 what a run holds. An online user exports the same from the W&B interface: the runs
 table as CSV (one row per run, its config columns) and a chart's data as CSV (one
@@ -15,6 +16,8 @@ from __future__ import annotations
 import csv
 import json
 import math
+import struct
+import zlib
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -73,16 +76,52 @@ def _item_key(item: Any) -> str:
     return item.key or "/".join(item.nested_key)
 
 
+# The layout of a ``.wandb`` file: a 7-byte header (ident, magic, version), then
+# LevelDB's log format (32 KiB blocks of records, each with a 7-byte header: CRC-32,
+# length, type; a record longer than its block's rest is split FIRST/MIDDLE/LAST).
+# Written out here because the SDK dropped its Python reader
+# (``wandb.sdk.internal.datastore``) in 0.31, when its Go core took over the files.
+_WANDB_IDENT, _WANDB_MAGIC = b":W&B", 0xBEE1
+_BLOCK, _HEADER = 32768, 7
+_FULL, _FIRST, _MIDDLE, _LAST = 1, 2, 3, 4
+
+
+def _log_records(data: bytes, path: Path) -> list[bytes]:
+    """The records of a ``.wandb`` file's bytes (a run still writing may end mid-record)."""
+    ident, magic, version = struct.unpack("<4sHB", data[:_HEADER])
+    if ident != _WANDB_IDENT or magic != _WANDB_MAGIC or version != 0:
+        raise ValueError(f"{path}: not a W&B run file (header {data[:_HEADER]!r}).")
+    records, parts, pos = [], [], _HEADER
+    while pos + _HEADER <= len(data):
+        left_in_block = _BLOCK - pos % _BLOCK
+        if left_in_block < _HEADER:  # a block's zero trailer: the next record starts a block
+            pos += left_in_block
+            continue
+        checksum, length, kind = struct.unpack("<IHB", data[pos : pos + _HEADER])
+        chunk = data[pos + _HEADER : pos + _HEADER + length]
+        if len(chunk) < length:
+            break  # cut off while being written
+        if zlib.crc32(chunk, zlib.crc32(bytes([kind]))) != checksum:
+            raise ValueError(f"{path}: a record at byte {pos} fails its checksum.")
+        pos += _HEADER + length
+        if kind == _FULL:
+            records.append(chunk)
+        elif kind == _FIRST:
+            parts = [chunk]
+        elif kind == _MIDDLE:
+            parts.append(chunk)
+        elif kind == _LAST:
+            records.append(b"".join([*parts, chunk]))
+            parts = []
+        else:
+            raise ValueError(f"{path}: unknown record type {kind} at byte {pos}.")
+    return records
+
+
 def _records(path: Path):
     from wandb.proto import wandb_internal_pb2
-    from wandb.sdk.internal import datastore
 
-    store = datastore.DataStore()
-    store.open_for_scan(str(path))
-    while True:
-        data = store.scan_data()
-        if data is None:
-            return
+    for data in _log_records(path.read_bytes(), path):
         record = wandb_internal_pb2.Record()
         record.ParseFromString(data)
         yield record
