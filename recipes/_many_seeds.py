@@ -3,13 +3,14 @@
 The library gives the pieces (:mod:`torchrl_coach.runs.many_seeds`: the stacked
 run, its steps with or without ``overlap``, its checkpoint); this module is the
 recipe's loop around them: episodes and evaluations logged per seed through
-TorchRL's loggers, ``summary.csv`` and ``aggregate.csv`` across seeds, a
-checkpoint at every evaluation, Ctrl-C / SIGTERM handled as in the single run.
+TorchRL's loggers, the N policies evaluated together
+(:func:`~torchrl_coach.runs.experiment.evaluate_stacked`), the aggregate across
+seeds logged through a CSV logger of the run folder, a checkpoint at every
+evaluation, Ctrl-C / SIGTERM handled as in the single run.
 """
 
 from __future__ import annotations
 
-import csv
 import math
 import time
 from functools import partial
@@ -22,7 +23,7 @@ from torchrl._utils import timeit
 from tqdm import tqdm
 
 from torchrl_coach.runs.checkpoint import save_checkpoint
-from torchrl_coach.runs.experiment import evaluate
+from torchrl_coach.runs.experiment import evaluate_stacked
 from torchrl_coach.runs.interrupt import StopRequest
 from torchrl_coach.runs.many_seeds import (
     VECTORIZED_CHECKPOINT,
@@ -31,7 +32,13 @@ from torchrl_coach.runs.many_seeds import (
     restore_vectorized_state,
     save_run_models,
 )
-from torchrl_coach.runs.tracking import finish, log_metrics, make_loggers
+from torchrl_coach.runs.tracking import (
+    AGGREGATE_PREFIX,
+    episode_metrics,
+    finish,
+    log_metrics,
+    make_loggers,
+)
 from torchrl_coach.teachers.noise import noise_metrics
 
 
@@ -40,41 +47,17 @@ def _std(values: torch.Tensor) -> float:
     return float(values.std()) if values.numel() > 1 else 0.0
 
 
-class _Table:
-    """A CSV file written one row at a time (flushed, so a killed run keeps its rows).
-
-    ``resume_after=step`` continues an existing file: its rows up to ``step``
-    (the resumed checkpoint) are kept, later ones (written after the last
-    checkpoint by the run that died) are dropped, since they are made again.
-    """
-
-    def __init__(self, path: Path, columns: list[str], resume_after: int | None = None) -> None:
-        self.columns = columns
-        kept: list[list[str]] = []
-        if resume_after is not None and path.is_file():
-            with path.open(newline="") as f:
-                rows = list(csv.reader(f))
-            kept = [row for row in rows[1:] if row and int(float(row[0])) <= resume_after]
-        self._file = path.open("w", newline="")
-        self._writer = csv.writer(self._file)
-        self._writer.writerow(columns)
-        self._writer.writerows(kept)
-        self._file.flush()
-
-    def write(self, row: dict[str, Any]) -> None:
-        self._writer.writerow([row.get(c, math.nan) for c in self.columns])
-        self._file.flush()
-
-    def close(self) -> None:
-        self._file.close()
-
-
 def train_many_seeds(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     """``recipes/train.py`` for ``num_seeds`` runs at once.
 
     Writes per run ``<run_dir>/seed_<seed>/`` (the single run's CSV logs and
-    ``models.pt``), and ``summary.csv`` (one row per seed and evaluation) and
-    ``aggregate.csv`` (mean and standard deviation across seeds per evaluation).
+    ``models.pt``) and, per evaluation, the aggregate across seeds in the run
+    folder's own CSV logs, ``<run_dir>/logs/scalars/aggregate/``: ``num_seeds``,
+    ``success_rate_mean`` / ``_std``, ``feedback_rate_mean`` / ``_std`` (sample
+    standard deviations across seeds) and ``wall_time``
+    (``tracking.read_scalars(run_dir, prefix="aggregate/")`` reads them). A resumed
+    run appends to the logs as a single run does: a step logged again by the resumed
+    run supersedes the rows the stopped one wrote after its last checkpoint.
     """
     torch.set_num_threads(int(cfg.num_threads))
     run_dir = Path(run_dir)
@@ -95,43 +78,12 @@ def train_many_seeds(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
             raise
     else:
         OmegaConf.save(cfg, run_dir / "config.yaml")
-    resume_after = done_steps if cfg.get("resume") else None
     loggers = [
         make_loggers(cfg, run_dir / f"seed_{s}", name=f"{run_dir.name}_seed{s}", seed=s)
         for s in seeds
     ]
-    losses = ["loss_single_update", "loss_batch_update"]
-    losses += ["loss_human_model"] if updater.method == "bd_coach" else []
-    eval_keys = ["success_rate", "return", "episode_length"]
-    summary = _Table(
-        run_dir / "summary.csv",
-        [
-            "step",
-            "seed",
-            "episode",
-            *eval_keys,
-            "feedback_rate",
-            "cumulative_corrections",
-            "buffer_size",
-            "feedback_probability",
-            *losses,
-            "wall_time",
-        ],
-        resume_after,
-    )
-    aggregate = _Table(
-        run_dir / "aggregate.csv",
-        [
-            "step",
-            "num_seeds",
-            "success_rate_mean",
-            "success_rate_std",
-            "feedback_rate_mean",
-            "feedback_rate_std",
-            "wall_time",
-        ],
-        resume_after,
-    )
+    # the aggregate across seeds: CSV only, as W&B aggregates a group's seeds itself
+    aggregate_loggers = make_loggers(cfg, run_dir, name=run_dir.name, csv_only=True)
     zeros = partial(torch.zeros, n, dtype=torch.long)
     episode_steps, episode_corrections, interval_corrections = (zeros() for _ in range(3))
     interval_steps = 0
@@ -154,35 +106,28 @@ def train_many_seeds(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                 success = data["next", "success"].reshape(n)
                 for r in done.nonzero().squeeze(-1).tolist():
                     episode[r] += 1
-                    log_metrics(
-                        loggers[r],
-                        {
-                            "episode/feedback_rate": 100.0
-                            * int(episode_corrections[r])
-                            / int(episode_steps[r]),
-                            "episode/success": float(success[r]),
-                            "episode/length": int(episode_steps[r]),
-                            "episode/index": int(episode[r]),
-                        },
-                        step,
+                    metrics = episode_metrics(
+                        int(episode[r]),
+                        int(episode_steps[r]),
+                        int(episode_corrections[r]),
+                        bool(success[r]),
                     )
+                    log_metrics(loggers[r], metrics, step)
                 episode_steps[done] = 0
                 episode_corrections[done] = 0
 
             if step % interval == 0 or step == total:
-                with timeit("vec/eval"):
-                    results = [
-                        evaluate(updater.policy_module(r), run.eval_envs[r], int(cfg.eval_episodes))
-                        for r in range(n)
-                    ]
+                with timeit("vec/eval"):  # every run's evaluate, one stacked forward per step
+                    results = evaluate_stacked(
+                        updater.policy, run.eval_envs, int(cfg.eval_episodes)
+                    )
                 mean_losses = updater.pop_losses()
                 feedback_rate = 100.0 * interval_corrections.double() / interval_steps
                 wall = time.perf_counter() - start
                 lengths = updater.buffer.lengths()
-                for r, seed in enumerate(seeds):
+                for r in range(n):
                     row = {
                         "step": step,
-                        "seed": seed,
                         "episode": int(episode[r]),
                         **results[r],
                         "feedback_rate": float(feedback_rate[r]),
@@ -193,26 +138,27 @@ def train_many_seeds(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                         **{k: float(v[r]) for k, v in mean_losses.items()},
                         "wall_time": wall,
                     }
-                    summary.write(row)
                     metrics = {
                         f"eval/{k}": v
                         for k, v in row.items()
-                        if k != "seed" and not (isinstance(v, float) and math.isnan(v))
+                        if not (isinstance(v, float) and math.isnan(v))
                     }
                     log_metrics(loggers[r], metrics, step)
                 success = torch.tensor(
                     [res["success_rate"] for res in results], dtype=torch.float64
                 )
-                aggregate.write(
-                    {
-                        "step": step,
-                        "num_seeds": n,
-                        "success_rate_mean": float(success.mean()),
-                        "success_rate_std": _std(success),
-                        "feedback_rate_mean": float(feedback_rate.mean()),
-                        "feedback_rate_std": _std(feedback_rate),
-                        "wall_time": wall,
-                    }
+                aggregate = {
+                    "num_seeds": n,
+                    "success_rate_mean": float(success.mean()),
+                    "success_rate_std": _std(success),
+                    "feedback_rate_mean": float(feedback_rate.mean()),
+                    "feedback_rate_std": _std(feedback_rate),
+                    "wall_time": wall,
+                }
+                log_metrics(
+                    aggregate_loggers,
+                    {f"{AGGREGATE_PREFIX}{k}": v for k, v in aggregate.items()},
+                    step,
                 )
                 last = {
                     "success_rate": float(success.mean()),
@@ -247,11 +193,9 @@ def train_many_seeds(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         stop.restore()
         pbar.close()
         steps.shutdown()
-        summary.close()
-        aggregate.close()
         run.close()
         save_run_models(run, run_dir)
-        for logger_list in loggers:
+        for logger_list in (*loggers, aggregate_loggers):
             finish(logger_list)
     if stop.requested:
         stop.exit(run_dir, step, saved=bool(cfg.checkpoint))

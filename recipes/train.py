@@ -35,7 +35,7 @@ from torchrl_coach.runs.experiment import (
 )
 from torchrl_coach.runs.grid import grid_cell
 from torchrl_coach.runs.interrupt import StopRequest
-from torchrl_coach.runs.tracking import finish, log_metrics, make_loggers
+from torchrl_coach.runs.tracking import episode_metrics, finish, log_metrics, make_loggers
 from torchrl_coach.runs.video import check_video_config, make_eval_video
 from torchrl_coach.settings import teacher_as_saved
 from torchrl_coach.teachers.noise import noise_metrics
@@ -121,16 +121,9 @@ def main(cfg: DictConfig) -> dict:
             interval_corrections += corrected
             if bool(data["next", "done"].any()):
                 episode += 1
-                log_metrics(
-                    loggers,
-                    {
-                        "episode/feedback_rate": 100.0 * episode_corrections / episode_steps,
-                        "episode/success": float(data["next", "success"].any()),
-                        "episode/length": episode_steps,
-                        "episode/index": episode,
-                    },
-                    step,
-                )
+                success = bool(data["next", "success"].any())
+                metrics = episode_metrics(episode, episode_steps, episode_corrections, success)
+                log_metrics(loggers, metrics, step)
                 episode_steps, episode_corrections = 0, 0
 
             if step % int(cfg.eval_interval) == 0 or step == int(cfg.total_steps):

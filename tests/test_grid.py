@@ -12,6 +12,8 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
+from torchrl_coach.runs.tracking import AGGREGATE_PREFIX, read_scalars
+
 ROOT = Path(__file__).resolve().parents[1]
 TINY = [
     "env=plate_slide",
@@ -83,14 +85,16 @@ def test_grid_publishes_each_cell_and_skips_finished_ones(tmp_path):
     from_runs = per_seed_curves(find_runs([tmp_path / "multirun"]))
     from_results = published_seed_curves([tmp_path / "results"])
     assert len(from_results) == 2 and from_results == from_runs
-    summary = tmp_path / "multirun" / "plate-slide" / "bd_coach" / CELL.format(e="0.1")
-    before = (summary / "summary.csv").stat().st_mtime_ns
+    cell_dir = tmp_path / "multirun" / "plate-slide" / "bd_coach" / CELL.format(e="0.1")
+    logs = sorted(cell_dir.rglob("logs/scalars/**/*.csv"))  # the aggregate's and the seeds'
+    assert any(AGGREGATE_PREFIX in p.relative_to(cell_dir).as_posix() for p in logs)
+    before = {p: p.stat().st_mtime_ns for p in logs}
 
     again = run(cmd)
     assert again.returncode == 0, again.stderr[-3000:]
     log = again.stdout + again.stderr
     assert log.count("already done, skipped") == 2, log[-3000:]
-    assert (summary / "summary.csv").stat().st_mtime_ns == before
+    assert {p: p.stat().st_mtime_ns for p in logs} == before
 
     # a cell folder made with other settings is refused, naming them
     other = run(grid_command(tmp_path, "error_magnitude=0.1", "total_steps=200", "eval_episodes=2"))
@@ -110,14 +114,14 @@ def test_a_stopped_grid_cell_continues_from_its_checkpoint(tmp_path):
         proc.send_signal(signal.SIGKILL)
     finally:
         proc.wait()
-    steps = [int(r["step"]) for r in rows(cell / "aggregate.csv")]
+    steps = list(read_scalars(cell, prefix=AGGREGATE_PREFIX))
     assert steps and steps[-1] < 600, f"the cell finished before it could be stopped: {steps}"
     assert not (tmp_path / "results").exists()  # nothing published for an unfinished cell
 
     resumed = run(cmd)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert "already done" not in resumed.stdout + resumed.stderr
-    assert [int(r["step"]) for r in rows(cell / "aggregate.csv")] == list(range(100, 601, 100))
+    assert list(read_scalars(cell, prefix=AGGREGATE_PREFIX)) == list(range(100, 601, 100))
     seeds = rows(tmp_path / "results/fig5_1/plate-slide/bd_coach" / f"{cell.name}_seeds.csv")
     assert len(seeds) == 2 * 6
 
@@ -160,3 +164,28 @@ def test_where_results_are_written_is_not_part_of_a_cell():
     assert _differences(
         experiment_settings(OmegaConf.create(base)), experiment_settings(OmegaConf.create(changed))
     ) == ["error_magnitude: 0.1 there, 1.0 now"]
+
+
+def test_a_many_seeds_folder_of_either_layout_tells_its_last_evaluation(tmp_path):
+    # Folders made before the aggregate was logged hold aggregate.csv; resumed by today's
+    # recipe, their later evaluations go to the folder's logs: the last step is in either.
+    from hydra import compose, initialize_config_dir
+
+    from torchrl_coach.runs.grid import GridCell
+    from torchrl_coach.runs.tracking import make_loggers
+
+    with initialize_config_dir(str(ROOT / "configs"), version_base="1.3"):
+        cfg = compose("train", overrides=["+experiment=fig5_1", *TINY, "total_steps=300"])
+    cell = GridCell(tmp_path / CELL.format(e="0.1"), cfg)
+    cell.run_dir.mkdir()
+    assert cell.trained_steps() is None  # no run of the cell there
+    OmegaConf.save(cfg, cell.run_dir / "config.yaml")
+    assert cell.trained_steps() == 0 and not cell.finished()
+    with (cell.run_dir / "aggregate.csv").open("w") as f:
+        f.write("step,num_seeds,success_rate_mean\n100,2,0.0\n200,2,0.5\n")
+    assert cell.trained_steps() == 200 and not cell.finished()
+    loggers = make_loggers(cfg, cell.run_dir, name=cell.name, csv_only=True)
+    loggers[0].log_metrics({f"{AGGREGATE_PREFIX}num_seeds": 2.0}, step=300)
+    assert cell.trained_steps() == 300 and cell.finished()
+    (cell.run_dir / "aggregate.csv").unlink()  # today's layout alone
+    assert cell.trained_steps() == 300

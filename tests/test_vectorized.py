@@ -1,7 +1,6 @@
 """N independent runs in one process (torchrl_coach.trainers.vectorized) against the single run."""
 
 import copy
-import csv
 import math
 import os
 import subprocess
@@ -20,7 +19,8 @@ from torchrl_coach.objectives.human_model import human_model_loss
 from torchrl_coach.runs.checkpoint import load_checkpoint
 from torchrl_coach.runs.experiment import build_run, load_policy, make_collector, validate_config
 from torchrl_coach.runs.many_seeds import build_vectorized_run
-from torchrl_coach.runs.tracking import read_scalars
+from torchrl_coach.runs.results import evaluations, find_runs
+from torchrl_coach.runs.tracking import AGGREGATE_PREFIX, read_scalars
 from torchrl_coach.teachers.simulated import Oracle, SimulatedTeacher
 from torchrl_coach.trainers.masked_adam import MaskedAdam
 from torchrl_coach.trainers.vectorized import VectorizedCoachUpdater
@@ -428,9 +428,13 @@ def train_seeds(run_dir, *overrides, check=True):
     return proc
 
 
-def summary_steps(run_dir):
-    with (run_dir / "summary.csv").open() as f:
-        return [(int(r["step"]), int(r["seed"])) for r in csv.DictReader(f)]
+def eval_steps(run_dir):
+    """``(step, seed)`` of every evaluation in the seeds' logs (the one-table view)."""
+    return [(int(row["step"]), row["seed"]) for row in evaluations(find_runs([run_dir]))]
+
+
+def log_lines(run_dir):
+    return {p: len(p.read_text().splitlines()) for p in run_dir.rglob("logs/scalars/**/*.csv")}
 
 
 def test_recipe_with_several_seeds_and_resume(tmp_path):
@@ -443,30 +447,40 @@ def test_recipe_with_several_seeds_and_resume(tmp_path):
         "eval_episodes=1",
         "env.max_episode_steps=100",
     )
-    with (tmp_path / "summary.csv").open() as f:
-        rows = list(csv.DictReader(f))
-    assert summary_steps(tmp_path) == [(150, 3), (150, 4), (300, 3), (300, 4)]
-    with (tmp_path / "aggregate.csv").open() as f:
-        agg = list(csv.DictReader(f))
-    assert [int(r["step"]) for r in agg] == [150, 300]
-    for a in agg:
-        per_seed = [float(r["success_rate"]) for r in rows if r["step"] == a["step"]]
-        assert math.isclose(float(a["success_rate_mean"]), sum(per_seed) / 2)
-        assert math.isclose(float(a["success_rate_std"]), float(torch.tensor(per_seed).std()))
+    assert eval_steps(tmp_path) == [(150, 3), (150, 4), (300, 3), (300, 4)]
+    agg = read_scalars(tmp_path, prefix=AGGREGATE_PREFIX)  # the run folder's own logs
+    assert list(agg) == [150, 300]
+    evals = {seed: read_scalars(tmp_path / f"seed_{seed}", prefix="eval/") for seed in (3, 4)}
+    for step, a in agg.items():
+        per_seed = [evals[seed][step]["success_rate"] for seed in (3, 4)]
+        assert a["num_seeds"] == 2
+        assert math.isclose(a["success_rate_mean"], sum(per_seed) / 2)
+        assert math.isclose(a["success_rate_std"], float(torch.tensor(per_seed).std()))
+    # the seeds are the runs; the folder's own logs hold only their aggregate
+    assert find_runs([tmp_path]) == [tmp_path / "seed_3", tmp_path / "seed_4"]
     for seed in (3, 4):
-        evals = read_scalars(tmp_path / f"seed_{seed}", prefix="eval/")  # the single-run layout
-        assert list(evals) == [150, 300]
-        assert 0 < evals[300]["cumulative_corrections"] <= 300
+        assert list(evals[seed]) == [150, 300]  # the single-run layout
+        assert 0 < evals[seed][300]["cumulative_corrections"] <= 300
         policy, human_model, meta = load_policy(tmp_path / f"seed_{seed}")
         assert meta["method"] == "bd_coach" and human_model is not None
     before, _ = load_checkpoint(tmp_path / "checkpoint.pt")
     assert before["step"] == 300
 
-    # Resume: a row written after the last checkpoint (by a run that died) is made again.
-    with (tmp_path / "summary.csv").open("a") as f:
-        f.write("450,3" + ",0" * 14 + "\n")
+    # Resume: rows written after the last checkpoint (by a run that died) are made again,
+    # and read back as the single run's logs are (the last value of a step).
+    stale = 7.0  # no success rate
+    for name in (
+        "seed_3/logs/scalars/eval/success_rate",
+        "logs/scalars/aggregate/success_rate_mean",
+    ):
+        with (tmp_path / f"{name}.csv").open("a") as f:
+            f.write(f"450,{stale}\n")
     train_seeds(tmp_path / "hydra", f"resume={tmp_path}", "total_steps=450")
-    assert summary_steps(tmp_path) == [(150, 3), (150, 4), (300, 3), (300, 4), (450, 3), (450, 4)]
+    assert eval_steps(tmp_path) == [(150, 3), (150, 4), (300, 3), (300, 4), (450, 3), (450, 4)]
+    agg = read_scalars(tmp_path, prefix=AGGREGATE_PREFIX)
+    assert list(agg) == [150, 300, 450]
+    per_seed = [read_scalars(tmp_path / f"seed_{s}", "eval/")[450]["success_rate"] for s in (3, 4)]
+    assert stale not in per_seed and agg[450]["success_rate_mean"] == sum(per_seed) / 2
     after, _ = load_checkpoint(tmp_path / "checkpoint.pt")
     assert after["step"] == 450 and after["updater"]["t"] == 450
     # Counters go on from the checkpoint: step 300's corrections plus those of 150 more steps.
@@ -477,7 +491,8 @@ def test_recipe_with_several_seeds_and_resume(tmp_path):
     # A checkpoint of other seeds is refused, and nothing is written over it.
     config = (tmp_path / "config.yaml").read_text().replace("seed: 3", "seed: 5")
     (tmp_path / "config.yaml").write_text(config)
+    lines = log_lines(tmp_path)
     proc = train_seeds(tmp_path / "hydra2", f"resume={tmp_path}", "total_steps=600", check=False)
     assert proc.returncode != 0 and "refusing" in proc.stderr
     assert load_checkpoint(tmp_path / "checkpoint.pt")[0]["step"] == 450
-    assert len(summary_steps(tmp_path)) == 6
+    assert log_lines(tmp_path) == lines

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from torchrl_coach.runs.checkpoint import load_checkpoint
+from torchrl_coach.runs.tracking import AGGREGATE_PREFIX, read_scalars
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -49,15 +50,16 @@ def test_overlapped_seeds_train_exactly_as_in_one_process(tmp_path, method):
     for overlap in ("false", "true"):
         train(tmp_path / overlap, *common, f"overlap={overlap}")
     one, two = tmp_path / "false", tmp_path / "true"
-    summary = rows(one / "summary.csv")
-    assert [int(r["step"]) for r in summary] == [120] * 3 + [240] * 3
-    assert summary == rows(two / "summary.csv")
-    assert rows(one / "aggregate.csv") == rows(two / "aggregate.csv")
-    for seed in (5, 6, 7):
-        scalars = sorted((one / f"seed_{seed}" / "logs").rglob("*.csv"))
-        assert any("episode" in str(p) for p in scalars)  # an episode ended and reset
+    assert list(read_scalars(one, prefix=AGGREGATE_PREFIX)) == [120, 240]
+    # the aggregate across seeds (the folder's own logs), then each seed's
+    for logs in (one / "logs", *(one / f"seed_{seed}" / "logs" for seed in (5, 6, 7))):
+        scalars = sorted(logs.rglob("*.csv"))
+        assert scalars, logs
         for path in (p for p in scalars if "wall_time" not in p.name):
             assert rows(path) == rows(two / path.relative_to(one)), path
+    for seed in (5, 6, 7):
+        assert list(read_scalars(one / f"seed_{seed}", prefix="eval/")) == [120, 240]
+        assert read_scalars(one / f"seed_{seed}", prefix="episode/")  # an episode ended, reset
         models = [
             torch.load(d / f"seed_{seed}" / "models.pt", weights_only=True) for d in (one, two)
         ]

@@ -89,6 +89,30 @@ class StackedMLP:
                 x = layer(x)
         return x
 
+    def linear_layout(self) -> list[torch.Tensor]:
+        """``params`` with each weight stored as ``nn.Linear`` stores it: ``W`` contiguous.
+
+        Weights come as ``(runs, out, in)``, biases as in ``params``. Passed to
+        :meth:`__call__` as :meth:`select` gives them, each ``W^T`` is a transposed view
+        of ``W``, the operand each run's ``nn.Linear`` hands to BLAS. For one input per
+        run, ``baddbmm`` then computes on CPU what each run's ``nn.Linear`` computes, bit
+        for bit, where every layer has ``in * out >= 400`` (smaller products take torch's
+        own loop, whose sums are rounded in another order): the thesis' policy on
+        Meta-World does (``tests/test_stacked_evaluation.py``).
+        :func:`~torchrl_coach.runs.experiment.evaluate_stacked` evaluates with it.
+        """
+        return [
+            p.transpose(-2, -1).contiguous() if i % 2 == 0 else p for i, p in enumerate(self.params)
+        ]
+
+    @staticmethod
+    def select(layout: Sequence[torch.Tensor], runs: torch.Tensor | None) -> list[torch.Tensor]:
+        """The parameters of ``runs`` (all if ``None``) from :meth:`linear_layout`, for
+        :meth:`__call__`."""
+        if runs is not None:
+            layout = [p.index_select(0, runs) for p in layout]
+        return [p.transpose(-2, -1) if i % 2 == 0 else p for i, p in enumerate(layout)]
+
     def module(self, run: int) -> TensorDictModule:
         """A stand-alone copy of run ``run``'s network (for evaluation and saving)."""
         module = copy.deepcopy(self._template)

@@ -44,7 +44,7 @@ from torchrl.envs import TransformedEnv
 from torchrl_coach.modules.models import make_policy
 from torchrl_coach.runs.checkpoint import save_checkpoint
 from torchrl_coach.runs.experiment import EVAL_SEED_OFFSET, base_env_factory, evaluate, run_meta
-from torchrl_coach.runs.tracking import finish, log_metrics, make_loggers
+from torchrl_coach.runs.tracking import episode_metrics, finish, log_metrics, make_loggers
 from torchrl_coach.trainers.dagger import (
     EXPERT_ACTED_KEY,
     BestOnValidation,
@@ -136,14 +136,13 @@ def train_dagger(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         for end in ends:  # the episodes that ended in the iteration
             state["episode"] += 1
             episode_acted = acted[previous + 1 : end + 1].float()
+            length = end - previous
             log_metrics(
                 loggers,
                 {
-                    "episode/feedback_rate": 100.0,
-                    "episode/success": float(success[end]),
-                    "episode/length": end - previous,
+                    # the expert labels every visited state: a feedback rate of 100 %
+                    **episode_metrics(state["episode"], length, length, bool(success[end])),
                     "episode/expert_action_share": float(episode_acted.mean()),
-                    "episode/index": state["episode"],
                 },
                 done_steps + end + 1,
             )

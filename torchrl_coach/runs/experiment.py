@@ -9,7 +9,7 @@ and saving or restoring a run.
 from __future__ import annotations
 
 import logging
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -22,7 +22,7 @@ from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torchrl.collectors import Collector
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.envs import EnvBase, TransformedEnv
-from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from torchrl_coach import settings
 from torchrl_coach.data.buffer import make_correction_buffer
@@ -32,6 +32,7 @@ from torchrl_coach.envs.metaworld import OBSERVATIONS
 from torchrl_coach.envs.oracle_action import check_oracle_action
 from torchrl_coach.envs.transforms.teacher import TeacherTransform
 from torchrl_coach.modules.models import make_human_model, make_policy
+from torchrl_coach.modules.stacked import StackedPolicy
 from torchrl_coach.runs.checkpoint import load_checkpoint, save_checkpoint
 from torchrl_coach.runs.tracking import logger_problems
 from torchrl_coach.teachers.noise import noise_problems, with_noise
@@ -357,6 +358,81 @@ def evaluate(policy: TensorDictModule, env: EnvBase, episodes: int) -> dict[str,
         "return": sum(returns) / episodes,
         "episode_length": sum(lengths) / episodes,
     }
+
+
+@torch.no_grad()
+def evaluate_stacked(
+    policy: StackedPolicy, envs: Sequence[EnvBase], episodes: int
+) -> list[dict[str, float]]:
+    """:func:`evaluate` of ``R`` runs at once: run ``r``'s policy in ``envs[r]``.
+
+    Each env gets exactly the calls :func:`evaluate` makes on it (a reset, steps
+    until done or its ``max_episode_steps``, the next episode's reset, ..., and
+    nothing after the last episode), so an eval env kept across evaluations goes
+    on as it would. At each time step the runs still evaluating act in one
+    stacked forward (``policy.net``'s parameters, one ``baddbmm`` per layer);
+    a run that has finished its ``episodes`` drops out of the batch.
+
+    The stacked forward uses each weight in ``nn.Linear``'s layout
+    (:meth:`~torchrl_coach.modules.stacked.StackedMLP.linear_layout`): on CPU
+    its actions are those of each run's own module, bit for bit, when every
+    layer has ``in * out >= 400`` (the thesis' policy on Meta-World), and so are
+    the results (``tests/test_stacked_evaluation.py`` checks both). Smaller layers (KUKA's
+    two actions) may round the last bit of an action otherwise, and the
+    episodes then follow from slightly different actions.
+
+    Returns:
+        per run, :func:`evaluate`'s ``{"success_rate", "return", "episode_length"}``.
+    """
+    net = policy.net
+    if len(envs) != net.num_runs:
+        raise ValueError(f"{net.num_runs} stacked policies for {len(envs)} envs.")
+    layout = net.linear_layout()
+    rewards: list[list[torch.Tensor]] = [[] for _ in envs]
+    successes: list[list[bool]] = [[] for _ in envs]
+    returns: list[list[float]] = [[] for _ in envs]
+    lengths: list[list[int]] = [[] for _ in envs]
+    max_steps = [getattr(env, "max_episode_steps", 1000) for env in envs]
+    tds = [env.reset() for env in envs]
+    succeeded = [False] * len(envs)
+    active, params = list(range(len(envs))), net.select(layout, None)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        while active:
+            inputs = [
+                torch.stack([tds[r].get(k) for r in active]).unsqueeze(-2) for k in net.in_keys
+            ]
+            actions = net(params, *inputs).squeeze(-2)
+            finished = []
+            for i, r in enumerate(active):
+                env = envs[r]
+                td = env.step(tds[r].set(net.out_keys[0], actions[i]))
+                rewards[r].append(td.get(("next", "reward")))
+                succeeded[r] |= bool(td.get(("next", "success")).any())
+                if len(rewards[r]) < max_steps[r] and not any(
+                    bool(td.get(("next", key)).any()) for key in env.done_keys
+                ):
+                    tds[r] = step_mdp(td, keep_other=True, exclude_action=False)
+                    continue
+                # the episode's end: evaluate's sums, on the same float32 tensor shape
+                successes[r].append(succeeded[r])
+                returns[r].append(float(torch.stack(rewards[r]).sum()))
+                lengths[r].append(len(rewards[r]))
+                rewards[r], succeeded[r] = [], False
+                if len(lengths[r]) < episodes:
+                    tds[r] = env.reset()
+                else:
+                    finished.append(r)
+            if finished:
+                active = [r for r in active if r not in finished]
+                params = net.select(layout, torch.tensor(active, dtype=torch.long))
+    return [
+        {
+            "success_rate": sum(successes[r]) / episodes,
+            "return": sum(returns[r]) / episodes,
+            "episode_length": sum(lengths[r]) / episodes,
+        }
+        for r in range(len(envs))
+    ]
 
 
 CHECKPOINT_NAME = "checkpoint.pt"

@@ -39,7 +39,7 @@ from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_coach.runs import results
-from torchrl_coach.runs.tracking import read_scalars
+from torchrl_coach.runs.tracking import AGGREGATE_PREFIX, read_scalars
 from torchrl_coach.settings import teacher_as_saved
 
 log = logging.getLogger(__name__)
@@ -131,12 +131,13 @@ class GridCell:
         if not path.is_file():
             return None
         self._check_same(path, "the run folder")
-        aggregate = self.run_dir / "aggregate.csv"  # a many-seed run's table
-        if aggregate.is_file():
-            with aggregate.open(newline="") as f:
-                steps = [int(float(row["step"])) for row in csv.DictReader(f)]
-        else:
-            steps = list(read_scalars(self.run_dir, prefix="eval/"))
+        # a single run's evaluations, or the aggregate a many-seeds run logs at each of its
+        steps = set(read_scalars(self.run_dir, prefix="eval/"))
+        steps |= set(read_scalars(self.run_dir, prefix=AGGREGATE_PREFIX))
+        legacy = self.run_dir / "aggregate.csv"  # the table many-seeds folders used to hold
+        if legacy.is_file():  # (resumed by today's code, its later steps are in the logs)
+            with legacy.open(newline="") as f:
+                steps |= {int(float(row["step"])) for row in csv.DictReader(f)}
         return max(steps, default=0)
 
     def finished(self) -> bool:
@@ -180,9 +181,7 @@ class GridCell:
             writer = csv.writer(f)
             writer.writerow(["seed", "step", *SEED_COLUMNS])
             for run in runs:
-                # a many-seed run keeps seed s in seed_<s>/; a single run is its config's seed
-                prefix, _, index = run.name.partition("_")
-                seed = int(index) if prefix == "seed" else int(results.run_config(run).seed)
+                seed = results.seed_of(run)
                 for step, row in results.scalars(run, prefix="eval/").items():
                     writer.writerow([seed, step, *(row.get(c, "") for c in SEED_COLUMNS)])
 

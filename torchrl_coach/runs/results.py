@@ -58,11 +58,45 @@ class Group:
 
 
 def find_runs(roots: list[Path]) -> list[Path]:
+    """The run folders (``logs/scalars`` in them) under ``roots``.
+
+    A many-seeds folder's own logs hold only the aggregate across its seeds: the runs
+    are its ``seed_<s>/`` folders.
+    """
     runs = set()
     for root in roots:
         for scalars in root.rglob(f"{LOG_SUBDIR}/scalars"):
-            runs.add(scalars.parent.parent)
+            folder = scalars.parent.parent
+            if not _holds_many_seeds(folder):
+                runs.add(folder)
     return sorted(runs)
+
+
+def _holds_many_seeds(folder: Path) -> bool:
+    # Its own config (a seed's folder has none) trains num_seeds > 1.
+    path = folder / "config.yaml"
+    return path.is_file() and int(OmegaConf.load(path).get("num_seeds", 1)) > 1
+
+
+def seed_of(run: Path) -> int:
+    """A run's seed: ``seed_<s>/`` of a many-seeds folder, else its config's ``seed``."""
+    prefix, _, index = run.name.partition("_")
+    return int(index) if prefix == "seed" else int(run_config(run).seed)
+
+
+def evaluations(runs: list[Path]) -> list[dict[str, float]]:
+    """One table of the runs' evaluations, a row per run and evaluation step.
+
+    Rows hold ``seed``, ``step`` and the ``eval/`` metrics (without the prefix), read
+    from the runs' logs; ``evaluations(find_runs([folder]))`` is a many-seeds folder's
+    table of its seeds, in step order.
+    """
+    rows = [
+        {**row, "seed": seed_of(run), "step": step}
+        for run in runs
+        for step, row in scalars(run, prefix="eval/").items()
+    ]
+    return sorted(rows, key=lambda row: (row["step"], row["seed"]))
 
 
 @functools.cache  # each figure reads a run's config several times

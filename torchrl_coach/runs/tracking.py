@@ -34,6 +34,9 @@ from torchrl.record.loggers.wandb import WandbLogger
 
 #: Folder of a run where TorchRL's CSVLogger writes (``<run>/logs/scalars/*.csv``).
 LOG_SUBDIR = "logs"
+#: Prefix of a many-seeds run folder's own metrics: the aggregate across its seeds
+#: (``<run>/logs/scalars/aggregate/*.csv``; the seeds log in ``<run>/seed_<s>/logs``).
+AGGREGATE_PREFIX = "aggregate/"
 #: The W&B metric every other metric is plotted against: the training step ``t``.
 STEP_KEY = "step"
 JOB_TYPES = ("train", "teach", "eval")
@@ -293,16 +296,20 @@ def make_loggers(
     *,
     seed: int | None = None,
     job_type: str = "train",
+    csv_only: bool = False,
 ) -> list[Logger]:
     """CSV always (the results tables are built from it); W&B too with ``logger=wandb``.
 
     ``seed`` is the run's seed (default ``cfg.seed``; each run's own among many
     seeds in one process); ``job_type`` tells W&B training, teaching and evaluation apart.
+    ``csv_only=True`` leaves W&B out whatever ``logger`` says: the many-seeds folder's
+    aggregate across seeds, since in W&B each seed is a run of the cell's group and the
+    group's mean and spread are W&B's own (another run in the group would count as a seed).
     """
     run_dir = Path(run_dir)
     # CSVLogger puts its files under log_dir/exp_name; exp_name="logs" gives <run>/logs.
     loggers: list[Logger] = [CSVLogger(exp_name=LOG_SUBDIR, log_dir=str(run_dir))]
-    if cfg.logger.backend == "wandb":
+    if cfg.logger.backend == "wandb" and not csv_only:
         seed = int(cfg.seed) if seed is None else int(seed)
         loggers.append(make_wandb_logger(cfg, run_dir, name, seed=seed, job_type=job_type))
     return loggers
@@ -313,6 +320,28 @@ def log_metrics(loggers: list[Logger], metrics: dict[str, Any], step: int) -> No
     values = {name: float(value) for name, value in metrics.items()}
     for logger in loggers:
         logger.log_metrics(values, step=step)
+
+
+def episode_metrics(
+    index: int, length: int, corrections: int, success: bool | float
+) -> dict[str, float]:
+    """What every loop logs when an episode ends (at the step that ended it).
+
+    Args:
+        index: the episode's number, counted from 1 over the run.
+        length: its steps.
+        corrections: the steps of it with feedback ``h != 0`` (DAgger's expert labels
+            every step: ``corrections=length``).
+        success: whether the task's success flag was raised.
+
+    ``episode/feedback_rate`` is the percentage of the episode's steps that were corrected.
+    """
+    return {
+        "episode/feedback_rate": 100.0 * corrections / max(1, length),  # a 0-step episode: 0
+        "episode/success": float(success),
+        "episode/length": float(length),
+        "episode/index": float(index),
+    }
 
 
 def log_corrections(loggers: list[Logger], snapshot: Path | None, **metadata: Any) -> None:

@@ -69,7 +69,7 @@ from torchrl.envs.utils import step_mdp  # noqa: E402
 
 from torchrl_coach import settings  # noqa: E402
 from torchrl_coach.runs.experiment import Run  # noqa: E402
-from torchrl_coach.runs.tracking import log_metrics  # noqa: E402
+from torchrl_coach.runs.tracking import episode_metrics, log_metrics  # noqa: E402
 from torchrl_coach.teachers.human import HumanTeacher, KeyboardTeacher  # noqa: E402
 from torchrl_coach.teaching.controls import CONTROL_KEYS, ControlsMixin  # noqa: E402
 from torchrl_coach.teaching.display import TeachingWindow, apply_render_quality  # noqa: E402
@@ -349,18 +349,10 @@ class TeachingSession(PacingMixin, ControlsMixin, ViewMixin, SnapshotsMixin):
             "corrections": self._episode_corrections,
         }
         self.state.history.append(row)
-        log_metrics(
-            self.loggers,
-            {
-                "episode/success": float(success),
-                "episode/length": self._episode_steps,
-                "episode/feedback_rate": 100.0
-                * self._episode_corrections
-                / max(1, self._episode_steps),
-                "episode/index": self.state.episodes,
-            },
-            self.state.step,
+        metrics = episode_metrics(
+            self.state.episodes, self._episode_steps, self._episode_corrections, success
         )
+        log_metrics(self.loggers, metrics, self.state.step)
         interval = self.settings.eval_interval
         if interval and self.state.episodes % interval == 0:
             self._eval_left = self.settings.eval_episodes
