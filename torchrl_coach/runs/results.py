@@ -88,13 +88,14 @@ def evaluations(runs: list[Path]) -> list[dict[str, float]]:
     """One table of the runs' evaluations, a row per run and evaluation step.
 
     Rows hold ``seed``, ``step`` and the ``eval/`` metrics (without the prefix), read
-    from the runs' logs; ``evaluations(find_runs([folder]))`` is a many-seeds folder's
-    table of its seeds, in step order.
+    afresh from the runs' logs (a training may still be writing them);
+    ``evaluations(find_runs([folder]))`` is a many-seeds folder's table of its seeds,
+    in step order.
     """
     rows = [
         {**row, "seed": seed_of(run), "step": step}
         for run in runs
-        for step, row in scalars(run, prefix="eval/").items()
+        for step, row in read_scalars(run, prefix="eval/").items()
     ]
     return sorted(rows, key=lambda row: (row["step"], row["seed"]))
 
