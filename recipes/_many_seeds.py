@@ -11,7 +11,6 @@ evaluation, Ctrl-C / SIGTERM handled as in the single run.
 
 from __future__ import annotations
 
-import math
 import time
 from functools import partial
 from pathlib import Path
@@ -35,6 +34,7 @@ from torchrl_coach.runs.many_seeds import (
 from torchrl_coach.runs.tracking import (
     AGGREGATE_PREFIX,
     episode_metrics,
+    eval_metrics,
     finish,
     log_metrics,
     make_loggers,
@@ -126,23 +126,20 @@ def train_many_seeds(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                 wall = time.perf_counter() - start
                 lengths = updater.buffer.lengths()
                 for r in range(n):
-                    row = {
-                        "step": step,
-                        "episode": int(episode[r]),
-                        **results[r],
-                        "feedback_rate": float(feedback_rate[r]),
-                        "cumulative_corrections": int(updater.counts["corrections"][r]),
-                        "buffer_size": int(lengths[r]),
-                        "feedback_probability": run.teacher.probability(),
-                        **noise_metrics(run.teacher, r),  # teacher.noise's counts
-                        **{k: float(v[r]) for k, v in mean_losses.items()},
-                        "wall_time": wall,
-                    }
-                    metrics = {
-                        f"eval/{k}": v
-                        for k, v in row.items()
-                        if not (isinstance(v, float) and math.isnan(v))
-                    }
+                    metrics = eval_metrics(
+                        step,
+                        int(episode[r]),
+                        results[r],
+                        feedback_rate=float(feedback_rate[r]),
+                        corrections=int(updater.counts["corrections"][r]),
+                        buffer_size=int(lengths[r]),
+                        wall_time=wall,
+                        losses={k: float(v[r]) for k, v in mean_losses.items()},
+                        teacher={
+                            "feedback_probability": run.teacher.probability(),
+                            **noise_metrics(run.teacher, r),  # teacher.noise's counts
+                        },
+                    )
                     log_metrics(loggers[r], metrics, step)
                 success = torch.tensor(
                     [res["success_rate"] for res in results], dtype=torch.float64

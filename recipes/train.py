@@ -35,7 +35,13 @@ from torchrl_coach.runs.experiment import (
 )
 from torchrl_coach.runs.grid import grid_cell
 from torchrl_coach.runs.interrupt import StopRequest
-from torchrl_coach.runs.tracking import episode_metrics, finish, log_metrics, make_loggers
+from torchrl_coach.runs.tracking import (
+    episode_metrics,
+    eval_metrics,
+    finish,
+    log_metrics,
+    make_loggers,
+)
 from torchrl_coach.runs.video import check_video_config, make_eval_video
 from torchrl_coach.settings import teacher_as_saved
 from torchrl_coach.teachers.noise import noise_metrics
@@ -128,21 +134,20 @@ def main(cfg: DictConfig) -> dict:
 
             if step % int(cfg.eval_interval) == 0 or step == int(cfg.total_steps):
                 last_eval = evaluate(run.policy, run.eval_env, int(cfg.eval_episodes))
-                metrics = {
-                    "eval/step": step,
-                    "eval/episode": episode,
-                    "eval/success_rate": last_eval["success_rate"],
-                    "eval/return": last_eval["return"],
-                    "eval/episode_length": last_eval["episode_length"],
-                    "eval/feedback_rate": 100.0 * interval_corrections / interval_steps,
-                    "eval/cumulative_corrections": run.updater.counts["corrections"],
-                    "eval/buffer_size": len(run.buffer) if run.buffer is not None else 0,
-                    "eval/wall_time": time.perf_counter() - start,
-                    **{f"eval/{k}": v for k, v in run.updater.pop_losses().items()},
-                }
+                teacher = noise_metrics(run.teacher)
                 if hasattr(run.teacher, "probability"):  # P_h of a simulated teacher, noisy or not
-                    metrics["eval/feedback_probability"] = run.teacher.probability()
-                metrics.update({f"eval/{k}": v for k, v in noise_metrics(run.teacher).items()})
+                    teacher = {"feedback_probability": run.teacher.probability(), **teacher}
+                metrics = eval_metrics(
+                    step,
+                    episode,
+                    last_eval,
+                    feedback_rate=100.0 * interval_corrections / interval_steps,
+                    corrections=run.updater.counts["corrections"],
+                    buffer_size=len(run.buffer) if run.buffer is not None else 0,
+                    wall_time=time.perf_counter() - start,
+                    losses=run.updater.pop_losses(),
+                    teacher=teacher,
+                )
                 log_metrics(loggers, metrics, step)
                 if video is not None:
                     video.maybe_record(run.policy, step)

@@ -17,6 +17,7 @@ used to compare settings (docs/tracking.md):
 from __future__ import annotations
 
 import csv
+import math
 import netrc
 import os
 import re
@@ -342,6 +343,46 @@ def episode_metrics(
         "episode/length": float(length),
         "episode/index": float(index),
     }
+
+
+def eval_metrics(
+    step: int,
+    episode: int,
+    evaluation: Mapping[str, float],
+    *,
+    feedback_rate: float,
+    corrections: int,
+    buffer_size: int,
+    wall_time: float,
+    losses: Mapping[str, float],
+    teacher: Mapping[str, float],
+) -> dict[str, float]:
+    """What a training loop (one run or each of many) logs at an evaluation, under ``eval/``.
+
+    Args:
+        step, episode: the training step and the episodes finished by then.
+        evaluation: :func:`~torchrl_coach.runs.experiment.evaluate`'s result.
+        feedback_rate: the percentage of the steps since the last evaluation that were
+            corrected.
+        corrections, buffer_size: the corrections received so far and held now.
+        wall_time: seconds since the loop started.
+        losses: the mean of each loss since the last evaluation; a NaN (the many-seeds
+            updater's mark of "no such update in this interval") is left out, as the
+            single run leaves out a loss it did not compute.
+        teacher: the teacher's own columns (``feedback_probability``, teacher.noise's counts).
+    """
+    values = {
+        "step": step,
+        "episode": episode,
+        **evaluation,
+        "feedback_rate": feedback_rate,
+        "cumulative_corrections": corrections,
+        "buffer_size": buffer_size,
+        **teacher,
+        **{k: v for k, v in losses.items() if not math.isnan(v)},
+        "wall_time": wall_time,
+    }
+    return {f"eval/{k}": float(v) for k, v in values.items()}
 
 
 def log_corrections(loggers: list[Logger], snapshot: Path | None, **metadata: Any) -> None:
