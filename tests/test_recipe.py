@@ -272,3 +272,39 @@ def test_training_prints_neither_warning(tmp_path, overlap):
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "auto_register_policy_transforms" not in proc.stderr, proc.stderr[-3000:]
     assert "Constant(s) may be too high" not in proc.stderr, proc.stderr[-3000:]
+
+
+def test_metrics_rows_of_an_episode_and_an_evaluation():
+    from torchrl_coach.runs.tracking import episode_metrics, eval_metrics
+
+    assert episode_metrics(3, 40, 10, True) == {
+        "episode/feedback_rate": 25.0,
+        "episode/success": 1.0,
+        "episode/length": 40.0,
+        "episode/index": 3.0,
+    }
+    row = eval_metrics(
+        2500,
+        7,
+        {"success_rate": 0.4, "return": 12.5, "episode_length": 300.0},
+        feedback_rate=80.0,
+        corrections=2000,
+        buffer_size=1500,
+        wall_time=9.5,
+        # a many-seeds run marks "no such update since the last evaluation" with NaN
+        losses={"loss_single_update": 0.25, "loss_human_model": float("nan")},
+        teacher={"feedback_probability": 0.87},
+    )
+    assert row == {
+        "eval/step": 2500.0,
+        "eval/episode": 7.0,
+        "eval/success_rate": 0.4,
+        "eval/return": 12.5,
+        "eval/episode_length": 300.0,
+        "eval/feedback_rate": 80.0,
+        "eval/cumulative_corrections": 2000.0,
+        "eval/buffer_size": 1500.0,
+        "eval/feedback_probability": 0.87,
+        "eval/loss_single_update": 0.25,
+        "eval/wall_time": 9.5,
+    }
