@@ -47,8 +47,13 @@ class StackedCorrectionBuffer:
             raise ValueError(f"{len(generators)} generators for {num_runs} runs.")
         self.num_runs, self.capacity, self.batch_size = num_runs, capacity, batch_size
         self.generators = list(generators)
-        # Plain tensors, (R, K, ...) per key, allocated at the first write: indexing
-        # them costs a fraction of indexing a TensorDict, on every step.
+        # Plain tensors, (R, K, ...) per key, allocated at the first write, rather than
+        # TorchRL storages: the runs are corrected at different steps, so each needs its
+        # own write cursor, which a storage with ndim > 1 does not keep (one cursor for
+        # the leading dims); one TorchRL buffer per run (as ReplayBufferEnsemble holds
+        # them) cost 5.56 against 0.26 ms per step of 16 runs, one add and one sample
+        # each (benchmarks/bench_stacked_buffer.py, 5 repetitions, 21.7x), against a
+        # bare env step of the 16 runs of about 18 ms.
         self.storage: dict[str, torch.Tensor] | None = None
         self._len = [0] * num_runs
         self._cursor = [0] * num_runs
