@@ -17,6 +17,10 @@ see ``torchrl_coach/runs/grid.py``), and writes, per group:
 * ``<out>_summary.csv``: final success, and the effort and step at which each seed's
   success first reached ``--threshold`` (seeds that never did are counted apart);
 * ``<out>.png/.pdf``: both curves, with the bands; the summary as a Markdown table.
+
+With ``--taught-episodes N`` the success at each evaluation step is that of the last N
+training episodes instead (the episodes the teacher corrected, as the thesis measures its
+real-robot runs; :func:`~torchrl_coach.runs.results.taught_success_curve`).
 """
 
 from __future__ import annotations
@@ -44,21 +48,31 @@ from torchrl_coach.runs.results import (  # noqa: E402
     published_seed_curves,
     run_config,
     scalars,
+    taught_success_curve,
 )
 
 EFFORT_LEVELS = (500, 1000, 2000, 3000, 5000, 7500, 10000, 15000, 20000, 30000, 50000, 75000)
 
 
-def per_seed_curves(runs: list[Path]) -> dict[Group, list[SeedCurve]]:
-    """Per group, per seed: ``(step, cumulative effort, success)`` at each evaluation."""
+def per_seed_curves(
+    runs: list[Path], taught_episodes: int | None = None
+) -> dict[Group, list[SeedCurve]]:
+    """Per group, per seed: ``(step, cumulative effort, success)`` at each evaluation.
+
+    ``taught_episodes=N``: the success of the last N training episodes in place of the
+    evaluation's.
+    """
     out: dict[Group, list] = defaultdict(list)
     for run in runs:
-        rows = scalars(run, prefix="eval/")
-        curve = [
-            (int(step), row["cumulative_corrections"], row["success_rate"])
-            for step, row in sorted(rows.items())
-            if "success_rate" in row and "cumulative_corrections" in row
-        ]
+        if taught_episodes is None:
+            rows = scalars(run, prefix="eval/")
+            curve = [
+                (int(step), row["cumulative_corrections"], row["success_rate"])
+                for step, row in sorted(rows.items())
+                if "success_rate" in row and "cumulative_corrections" in row
+            ]
+        else:
+            curve = taught_success_curve(run, taught_episodes)
         if curve:
             cfg = run_config(run)
             if curve[-1][0] < int(cfg.total_steps):  # unfinished: no claim past its last eval
@@ -84,7 +98,17 @@ def main() -> None:
     parser.add_argument("--resamples", type=int, default=10000)
     parser.add_argument("--threshold", type=float, default=0.9)
     parser.add_argument("--seed", type=int, default=0, help="seed of the bootstrap resampling")
+    parser.add_argument(
+        "--taught-episodes",
+        type=int,
+        metavar="N",
+        help="success of the last N training (taught) episodes instead of the evaluations'",
+    )
     args = parser.parse_args()
+    if args.taught_episodes is not None and args.taught_episodes < 1:
+        parser.error(f"--taught-episodes must be >= 1, got {args.taught_episodes}.")
+    if args.taught_episodes is not None and args.grid:
+        parser.error("--taught-episodes reads the runs' episode logs; --grid has only evaluations")
     if args.resamples < 1:
         parser.error(f"--resamples must be >= 1, got {args.resamples}.")
     if not 0.0 < args.threshold <= 1.0:
@@ -95,7 +119,8 @@ def main() -> None:
         curves = published_seed_curves(args.roots)
     else:
         curves = per_seed_curves(
-            selected_runs(parser, find_runs(args.roots), args.select, args.roots)
+            selected_runs(parser, find_runs(args.roots), args.select, args.roots),
+            args.taught_episodes,
         )
     if not curves:
         parser.error(f"no evaluated runs under {args.roots}")
@@ -148,11 +173,16 @@ def main() -> None:
             writer.writerows(
                 {k: f"{v:.4f}" if isinstance(v, float) else v for k, v in r.items()} for r in rows
             )
-    draw(steps_rows, effort_rows, args.out)
+    what = (
+        "success rate (%)"
+        if args.taught_episodes is None
+        else f"success of the last {args.taught_episodes} taught episodes (%)"
+    )
+    draw(steps_rows, effort_rows, args.out, f"{what}, 95 % bootstrap band")
     print(markdown(summary_rows, args.threshold))
 
 
-def draw(steps_rows: list[dict], effort_rows: list[dict], out: Path) -> None:
+def draw(steps_rows: list[dict], effort_rows: list[dict], out: Path, ylabel: str) -> None:
     tasks = sorted({r["task"] for r in steps_rows})
     # as plot.py: one colour per condition, one line style per method
     conditions = sorted({r["condition"] for r in steps_rows})
@@ -198,7 +228,7 @@ def draw(steps_rows: list[dict], effort_rows: list[dict], out: Path) -> None:
                 )
                 ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
                 ax.xaxis.set_minor_formatter(NullFormatter())
-            finish_panel(ax, task, xlabel, "success rate (%), 95 % bootstrap band")
+            finish_panel(ax, task, xlabel, ylabel)
     save_figure(fig, out)
 
 

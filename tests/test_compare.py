@@ -14,6 +14,15 @@ sys.path.insert(0, str(ROOT / "recipes"))
 from compare import bootstrap_interval, first_reach  # noqa: E402
 
 
+def compare(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, str(ROOT / "recipes" / "compare.py"), *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+
+
 def test_bootstrap_interval():
     g = torch.Generator().manual_seed(0)
     assert bootstrap_interval([0.5, 0.5, 0.5], 100, g) == (0.5, 0.5, 0.5)  # exact in binary
@@ -42,20 +51,7 @@ def test_compare_against_effort(tmp_path):
         )
     fake_run(tmp_path / "runs" / "c", "coach", [0.0, 0.2, 0.4])  # effort 500, 1000, 1500
     out = tmp_path / "fig" / "x"
-    proc = subprocess.run(
-        [
-            sys.executable,
-            str(ROOT / "recipes" / "compare.py"),
-            str(tmp_path / "runs"),
-            "--out",
-            str(out),
-            "--resamples",
-            "500",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    proc = compare(str(tmp_path / "runs"), "--out", str(out), "--resamples", "500")
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / "fig" / "x.png").stat().st_size > 1000
     effort = list(csv.DictReader((tmp_path / "fig" / "x_effort.csv").open()))
@@ -76,3 +72,39 @@ def test_compare_against_effort(tmp_path):
         "| plate-slide | DAgger | T=5000, p=0.5 decay, relative, raw oracle | 2 | 3000 |"
         in proc.stdout
     )
+
+
+def test_taught_success_curve(tmp_path):
+    from torchrl.record.loggers import CSVLogger
+
+    from torchrl_coach.runs.results import taught_success_curve
+
+    fake_run(tmp_path / "run", "bd_coach", [0.0, 0.0, 0.0])  # evaluations at 1000, 2000, 3000
+    logger = CSVLogger(exp_name="logs", log_dir=str(tmp_path / "run"))
+    # training episodes ending at these steps, with these success flags
+    ended = [(300, 0), (700, 0), (1000, 1), (1400, 1), (1800, 1), (2000, 0), (2600, 1)]
+    for step, success in ended:
+        logger.log_scalar("episode/success", float(success), step=step)
+    curve = taught_success_curve(tmp_path / "run", episodes=3)
+    # by 1000: episodes 300, 700, 1000 (an episode ending at the evaluation step counts);
+    # by 2000: 1400, 1800, 2000; by 3000: 1800, 2000, 2600
+    # fake_run: 100 * (i + 1) * len("bd_coach") corrections
+    assert [(s, e) for s, e, _ in curve] == [(1000, 800.0), (2000, 1600.0), (3000, 2400.0)]
+    assert [3 * x for _, _, x in curve] == [1.0, 2.0, 2.0]  # exact: sums of 0s and 1s
+    # 5 episodes: none by 1000 (3 ended), then 5 and 7
+    assert [(s, 5 * x) for s, _, x in taught_success_curve(tmp_path / "run", 5)] == [
+        (2000, 3.0),
+        (3000, 4.0),
+    ]
+    out = str(tmp_path / "fig" / "x")
+    proc = compare(str(tmp_path), "--out", out, "--resamples", "50", "--taught-episodes", "3")
+    assert proc.returncode == 0, proc.stderr
+    steps = list(csv.DictReader((tmp_path / "fig" / "x_steps.csv").open()))
+    assert [(int(r["step"]), round(3 * float(r["mean"]))) for r in steps] == [
+        (1000, 1),
+        (2000, 2),
+        (3000, 2),
+    ]
+    bad = compare(str(tmp_path), "--taught-episodes", "0")
+    assert bad.returncode == 2 and "--taught-episodes must be >= 1, got 0" in bad.stderr
+    assert "Traceback" not in bad.stderr

@@ -274,3 +274,31 @@ def published_seed_curves(roots: list[Path]) -> dict[Group, list[SeedCurve]]:
                     )
             out[group] += [sorted(per_seed[s]) for s in sorted(per_seed)]
     return out
+
+
+def taught_success_curve(run: Run, episodes: int = 5) -> SeedCurve:
+    """A run's curve with the success of its taught episodes in place of its evaluations.
+
+    At each evaluation step: ``(step, cumulative corrections, mean success of the last
+    episodes training episodes that ended by then)``; steps before the run's first
+    ``episodes`` episodes ended have no point. Training episodes are the ones the teacher
+    watched and corrected while the policy learned. That is what the thesis measured on the
+    real robot (section 5.2): every episode of its 60 and 40 minutes was taught (165
+    episodes of about 20 s fill 55 of the 60 minutes, 65 of about 36 s fill 39 of the 40),
+    and "the learning is evaluated every five episodes".
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    ended = [
+        (step, row["success"])
+        for step, row in sorted(scalars(run, prefix="episode/").items())
+        if "success" in row
+    ]
+    curve: SeedCurve = []
+    for step, row in sorted(scalars(run, prefix="eval/").items()):
+        if "cumulative_corrections" not in row:
+            continue
+        window = [s for at, s in ended if at <= step][-episodes:]
+        if len(window) == episodes:
+            curve.append((step, row["cumulative_corrections"], sum(window) / episodes))
+    return curve
