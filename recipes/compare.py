@@ -176,9 +176,9 @@ def main() -> None:
     what = (
         "success rate (%)"
         if args.taught_episodes is None
-        else f"success of the last {args.taught_episodes} taught episodes (%)"
+        else f"success, last {args.taught_episodes} taught episodes (%)"
     )
-    draw(steps_rows, effort_rows, args.out, f"{what}, 95 % bootstrap band")
+    draw(steps_rows, effort_rows, args.out, f"{what}\n95 % bootstrap band")
     print(markdown(summary_rows, args.threshold))
 
 

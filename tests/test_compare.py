@@ -108,3 +108,14 @@ def test_taught_success_curve(tmp_path):
     bad = compare(str(tmp_path), "--taught-episodes", "0")
     assert bad.returncode == 2 and "--taught-episodes must be >= 1, got 0" in bad.stderr
     assert "Traceback" not in bad.stderr
+
+
+def test_runs_of_the_person_like_teacher_are_a_group_of_their_own(tmp_path):
+    from torchrl_coach.runs.results import group_of
+
+    for name, kind in (("sim", "simulated"), ("person", "person")):
+        fake_run(tmp_path / name, "bd_coach", [0.0])
+        config = tmp_path / name / "config.yaml"
+        OmegaConf.save(OmegaConf.merge(OmegaConf.load(config), {"teacher": {"kind": kind}}), config)
+    assert group_of(tmp_path / "sim").condition.endswith(", raw oracle")
+    assert group_of(tmp_path / "person").condition.endswith(", person-like teacher")

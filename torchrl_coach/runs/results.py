@@ -123,6 +123,8 @@ def group_of(run: Run) -> Group:
     oracle_action = oracle_action_of(cfg)
     if oracle_action is not None:  # runs of different teachers never share a curve
         condition += f", {oracle_action} oracle"
+    elif (cfg.get("teacher") or {}).get("kind") == "person":
+        condition += ", person-like teacher"
     noise = noise_of(cfg)
     if noise:  # nor do runs of a noisy and a perfect teacher
         condition += f", noise {noise}"
