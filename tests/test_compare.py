@@ -116,6 +116,7 @@ def test_runs_of_the_person_like_teacher_are_a_group_of_their_own(tmp_path):
     for name, kind in (("sim", "simulated"), ("person", "person")):
         fake_run(tmp_path / name, "bd_coach", [0.0])
         config = tmp_path / name / "config.yaml"
-        OmegaConf.save(OmegaConf.merge(OmegaConf.load(config), {"teacher": {"kind": kind}}), config)
+        teacher = {"kind": kind, "alpha": 0.02}
+        OmegaConf.save(OmegaConf.merge(OmegaConf.load(config), {"teacher": teacher}), config)
     assert group_of(tmp_path / "sim").condition.endswith(", raw oracle")
-    assert group_of(tmp_path / "person").condition.endswith(", person-like teacher")
+    assert group_of(tmp_path / "person").condition.endswith(", person-like teacher, alpha 0.02")

@@ -124,7 +124,8 @@ def group_of(run: Run) -> Group:
     if oracle_action is not None:  # runs of different teachers never share a curve
         condition += f", {oracle_action} oracle"
     elif (cfg.get("teacher") or {}).get("kind") == "person":
-        condition += ", person-like teacher"
+        # its rate of noticing (P_h) sets how many corrections a training gets
+        condition += f", person-like teacher, alpha {cfg.teacher.alpha}"
     noise = noise_of(cfg)
     if noise:  # nor do runs of a noisy and a perfect teacher
         condition += f", noise {noise}"
