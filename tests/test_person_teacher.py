@@ -336,6 +336,28 @@ def test_observation_norm_is_a_fixed_affine_map_of_the_thesis_observation():
         make_env("kuka-push-box", observation_norm="yes")
 
 
+def test_observation_velocity_false_zeroes_only_the_velocities():
+    from torchrl_coach.envs import make_env
+
+    kwargs = {"seed": 3, "observation_norm": True}
+    full = make_env("kuka-push-box", **kwargs)
+    blind = make_env("kuka-push-box", observation_velocity=False, **kwargs)
+    td_full, td_blind = full.reset(), blind.reset()
+    moved = False
+    for _ in range(10):
+        action = torch.tensor([1.0, -0.5])
+        td_full = full.step(td_full.set("action", action))["next"]
+        td_blind = blind.step(td_blind.set("action", action))["next"]
+        assert torch.equal(td_full["state"], td_blind["state"])  # the same simulation
+        obs_full, obs_blind = td_full["observation"], td_blind["observation"]
+        assert torch.equal(obs_blind[2:4], torch.zeros(2))
+        assert torch.equal(obs_blind[[0, 1, 4, 5, 6]], obs_full[[0, 1, 4, 5, 6]])
+        moved |= bool(obs_full[2:4].abs().max() > 0.05)  # the pusher moves at 0.2 m/s
+    assert moved
+    with pytest.raises(ValueError, match="observation_velocity must be true or false"):
+        make_env("kuka-push-box", observation_velocity=1)
+
+
 class Fixed(Oracle):
     def action(self, td):
         return torch.tensor([1.0, 0.5]).expand_as(td["action"])

@@ -210,6 +210,9 @@ class KukaBoxEnv(EnvBase):
         observation_norm: ``True``: each observation field is shifted and scaled to the
             task's scale (:data:`OBSERVATION_LOC`, :data:`OBSERVATION_SCALE`), as the recipe's
             KUKA configs do; ``False`` (default): the thesis' values in metres, m/s, rad.
+        observation_velocity: ``False``: the two end-effector velocities (indices 2 and 3)
+            read 0, so the policy cannot take the last motion as a cue (the layout, and the
+            oracles' ``"state"``, are unchanged); ``True`` (default): the thesis' observation.
         device: torch device of the returned tensors.
     """
 
@@ -226,6 +229,7 @@ class KukaBoxEnv(EnvBase):
         camera: str = "overview",
         observation: str | None = None,
         observation_norm: bool = False,
+        observation_velocity: bool = True,
         device: str | torch.device = "cpu",
     ) -> None:
         super().__init__(device=device, batch_size=torch.Size([]))
@@ -242,6 +246,11 @@ class KukaBoxEnv(EnvBase):
             )
         if not isinstance(observation_norm, bool):
             raise ValueError(f"observation_norm must be true or false, got {observation_norm!r}.")
+        if not isinstance(observation_velocity, bool):
+            raise ValueError(
+                f"observation_velocity must be true or false, got {observation_velocity!r}."
+            )
+        self.observation_velocity = observation_velocity
         # A fixed affine map inside the env rather than TorchRL's ObservationNorm: wrapped in
         # the recipe's TransformedEnv, an env that is itself transformed gets unwrapped (with
         # a warning), and every maker of this env (recipe, batched seeds, teaching) gets it.
@@ -368,6 +377,8 @@ class KukaBoxEnv(EnvBase):
 
     def _observation(self, state: np.ndarray) -> np.ndarray:
         obs = observation_from_state(state)
+        if not self.observation_velocity:
+            obs[..., 2:4] = 0.0  # observation_from_state returns a fresh array
         return (obs - OBSERVATION_LOC) / OBSERVATION_SCALE if self.observation_norm else obs
 
     def _td(self, state: np.ndarray, success: bool) -> dict[str, torch.Tensor]:
