@@ -116,7 +116,15 @@ def test_runs_of_the_person_like_teacher_are_a_group_of_their_own(tmp_path):
     for name, kind in (("sim", "simulated"), ("person", "person")):
         fake_run(tmp_path / name, "bd_coach", [0.0])
         config = tmp_path / name / "config.yaml"
-        teacher = {"kind": kind, "alpha": 0.02}
+        teacher = {"kind": kind, "alpha": 0.02 if kind == "person" else 0.9}
         OmegaConf.save(OmegaConf.merge(OmegaConf.load(config), {"teacher": teacher}), config)
     assert group_of(tmp_path / "sim").condition.endswith(", raw oracle")
     assert group_of(tmp_path / "person").condition.endswith(", person-like teacher, alpha 0.02")
+    # the simulated teacher at another rate than the thesis' P_h, and without velocities
+    config = tmp_path / "sim" / "config.yaml"
+    changed = {"teacher": {"alpha": 0.3}, "env": {"env_kwargs": {"observation_velocity": False}}}
+    OmegaConf.save(OmegaConf.merge(OmegaConf.load(config), changed), config)
+    group_of.__globals__["run_config"].cache_clear()  # the config was read above
+    assert group_of(tmp_path / "sim").condition.endswith(
+        ", raw oracle, alpha 0.3 tau 1.5e-05, no velocities"
+    )

@@ -121,11 +121,16 @@ def group_of(run: Run) -> Group:
     if not str(cfg.env.name).startswith("kuka"):
         condition += f", {cfg.observation}"
     oracle_action = oracle_action_of(cfg)
+    teacher = cfg.get("teacher") or {}
     if oracle_action is not None:  # runs of different teachers never share a curve
         condition += f", {oracle_action} oracle"
-    elif (cfg.get("teacher") or {}).get("kind") == "person":
+        if (teacher.get("alpha", 0.9), teacher.get("tau", 1.5e-5)) != (0.9, 1.5e-5):
+            condition += f", alpha {teacher.alpha} tau {teacher.tau}"  # not the thesis' P_h
+    elif teacher.get("kind") == "person":
         # its rate of noticing (P_h) sets how many corrections a training gets
-        condition += f", person-like teacher, alpha {cfg.teacher.alpha}"
+        condition += f", person-like teacher, alpha {teacher.alpha}"
+    if not (cfg.env.get("env_kwargs") or {}).get("observation_velocity", True):
+        condition += ", no velocities"
     noise = noise_of(cfg)
     if noise:  # nor do runs of a noisy and a perfect teacher
         condition += f", noise {noise}"
