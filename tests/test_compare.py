@@ -111,7 +111,7 @@ def test_taught_success_curve(tmp_path):
 
 
 def test_runs_of_the_person_like_teacher_are_a_group_of_their_own(tmp_path):
-    from torchrl_coach.runs.results import group_of
+    from torchrl_coach.runs.results import group_of, run_config
 
     for name, kind in (("sim", "simulated"), ("person", "person")):
         fake_run(tmp_path / name, "bd_coach", [0.0])
@@ -124,7 +124,7 @@ def test_runs_of_the_person_like_teacher_are_a_group_of_their_own(tmp_path):
     config = tmp_path / "sim" / "config.yaml"
     changed = {"teacher": {"alpha": 0.3}, "env": {"env_kwargs": {"observation_velocity": False}}}
     OmegaConf.save(OmegaConf.merge(OmegaConf.load(config), changed), config)
-    group_of.__globals__["run_config"].cache_clear()  # the config was read above
+    run_config.cache_clear()  # the config was read above
     assert group_of(tmp_path / "sim").condition.endswith(
         ", raw oracle, alpha 0.3 tau 1.5e-05, no velocities"
     )

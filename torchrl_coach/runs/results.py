@@ -8,6 +8,7 @@ nearest ``config.yaml`` at or above it.
 
 from __future__ import annotations
 
+import bisect
 import csv
 import functools
 import math
@@ -21,6 +22,7 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl_coach.runs.tracking import LOG_SUBDIR, read_scalars
 from torchrl_coach.runs.wandb_runs import WandbRun
 from torchrl_coach.settings import teacher_as_saved
+from torchrl_coach.teachers.simulated import THESIS_ALPHA, THESIS_TAU
 
 #: A run folder, or a run read from W&B (an offline run file or a CSV export)
 Run = Path | WandbRun
@@ -124,7 +126,8 @@ def group_of(run: Run) -> Group:
     teacher = cfg.get("teacher") or {}
     if oracle_action is not None:  # runs of different teachers never share a curve
         condition += f", {oracle_action} oracle"
-        if (teacher.get("alpha", 0.9), teacher.get("tau", 1.5e-5)) != (0.9, 1.5e-5):
+        rate = (teacher.get("alpha", THESIS_ALPHA), teacher.get("tau", THESIS_TAU))
+        if rate != (THESIS_ALPHA, THESIS_TAU):
             condition += f", alpha {teacher.alpha} tau {teacher.tau}"  # not the thesis' P_h
     elif teacher.get("kind") == "person":
         # its rate of noticing (P_h) sets how many corrections a training gets
@@ -288,7 +291,7 @@ def taught_success_curve(run: Run, episodes: int = 5) -> SeedCurve:
     """A run's curve with the success of its taught episodes in place of its evaluations.
 
     At each evaluation step: ``(step, cumulative corrections, mean success of the last
-    episodes training episodes that ended by then)``; steps before the run's first
+    ``episodes`` training episodes that ended by then)``; steps before the run's first
     ``episodes`` episodes ended have no point. Training episodes are the ones the teacher
     watched and corrected while the policy learned. That is what the thesis measured on the
     real robot (section 5.2): every episode of its 60 and 40 minutes was taught (165
@@ -297,16 +300,15 @@ def taught_success_curve(run: Run, episodes: int = 5) -> SeedCurve:
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
-    ended = [
-        (step, row["success"])
-        for step, row in sorted(scalars(run, prefix="episode/").items())
-        if "success" in row
-    ]
+    table = sorted(scalars(run, prefix="episode/").items())
+    ended = [step for step, row in table if "success" in row]  # in step order
+    success = [row["success"] for _, row in table if "success" in row]
     curve: SeedCurve = []
     for step, row in sorted(scalars(run, prefix="eval/").items()):
         if "cumulative_corrections" not in row:
             continue
-        window = [s for at, s in ended if at <= step][-episodes:]
-        if len(window) == episodes:
+        n = bisect.bisect_right(ended, step)  # the episodes that ended by this step
+        if n >= episodes:
+            window = success[n - episodes : n]
             curve.append((step, row["cumulative_corrections"], sum(window) / episodes))
     return curve

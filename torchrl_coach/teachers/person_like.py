@@ -31,7 +31,7 @@ import torch
 from tensordict import TensorDictBase
 
 from torchrl_coach import settings
-from torchrl_coach.teachers.simulated import Oracle, Teacher
+from torchrl_coach.teachers.simulated import THESIS_ALPHA, THESIS_TAU, Oracle, Teacher
 
 #: A person holds a joystick deflection for at least about 0.3 s: 6 control steps at 20 Hz (the
 #: KUKA tasks); pass ``min_hold_steps`` for another control rate.
@@ -86,8 +86,8 @@ class PersonLikeTeacher(Teacher):
         self,
         strategy: Oracle,
         *,
-        alpha: float = 0.9,
-        tau: float = 1.5e-5,
+        alpha: float = THESIS_ALPHA,
+        tau: float = THESIS_TAU,
         onset_threshold: float = 0.3,
         release_threshold: float = 0.1,
         min_hold_steps: int = DEFAULT_MIN_HOLD_STEPS,

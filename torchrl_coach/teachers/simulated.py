@@ -27,6 +27,9 @@ from tensordict.utils import NestedKey
 
 from torchrl_coach import settings
 
+#: The thesis' feedback probability P_h = alpha * exp(-tau * t) (section 4.1.5, Table 4.1).
+THESIS_ALPHA, THESIS_TAU = 0.9, 1.5e-5
+
 
 class Oracle(abc.ABC):
     """A scripted expert policy: the action it would take at a step.
@@ -141,8 +144,8 @@ class SimulatedTeacher(Teacher):
         self,
         oracle: Oracle,
         *,
-        alpha: float = 0.9,
-        tau: float = 1.5e-5,
+        alpha: float = THESIS_ALPHA,
+        tau: float = THESIS_TAU,
         epsilon: float = 0.1,
         seed: int | Sequence[int] | None = None,
     ) -> None:
