@@ -28,6 +28,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl_coach.envs.kuka.env import STATE_FIELDS
 from torchrl_coach.runs.experiment import load_policy, make_base_env
 from torchrl_coach.runs.results import (
+    bootstrap_difference,
     bootstrap_interval,
     find_runs,
     group_of,
@@ -112,15 +113,10 @@ def difference(a: Path, b: Path, generator: torch.Generator) -> str:
     ]
     parts = []
     for key, label in (("last", "last 5 evaluations"), ("all", "all"), ("corrections", "corr.")):
-        x, y = (torch.tensor([s[key] for s in seeds], dtype=torch.float64) for seeds in per_run)
-        resampled = [
-            v[torch.randint(0, len(v), (10000, len(v)), generator=generator)].mean(-1)
-            for v in (x, y)
-        ]
-        lo, hi = torch.quantile(
-            resampled[0] - resampled[1], torch.tensor([0.025, 0.975], dtype=torch.float64)
+        d, lo, hi = bootstrap_difference(
+            *([s[key] for s in seeds] for seeds in per_run), 10000, generator
         )
-        parts.append(f"{label} {float(x.mean() - y.mean()):.2f} [{float(lo):.2f}, {float(hi):.2f}]")
+        parts.append(f"{label} {d:.2f} [{lo:.2f}, {hi:.2f}]")
     return f"{a.name} minus {b.name}: " + ", ".join(parts)
 
 

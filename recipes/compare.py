@@ -16,7 +16,12 @@ see ``torchrl_coach/runs/grid.py``), and writes, per group:
   ``seeds`` counts the rest);
 * ``<out>_summary.csv``: final success, and the effort and step at which each seed's
   success first reached ``--threshold`` (seeds that never did are counted apart);
-* ``<out>.png/.pdf``: both curves, with the bands; the summary as a Markdown table.
+* ``<out>_differences.csv``: for each two groups of a task one factor apart (the method, or
+  one part of the condition such as e), A minus B in each seed's mean success over the
+  evaluation steps both have, and in the effort at the last of them, with 95 % bootstrap
+  intervals (each group's seeds resampled on their own);
+* ``<out>.png/.pdf``: both curves, with the bands; the summary and the differences as
+  Markdown tables.
 
 With ``--taught-episodes N`` the success at each evaluation step is that of the last N
 training episodes instead (the episodes the teacher corrected, as the thesis measures its
@@ -27,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import itertools
 import math
 from collections import defaultdict
 from pathlib import Path
@@ -42,6 +48,7 @@ from plot import LABEL, STYLE, finish_panel, save_figure, selected_runs  # noqa:
 from torchrl_coach.runs.results import (  # noqa: E402
     Group,
     SeedCurve,
+    bootstrap_difference,
     bootstrap_interval,
     find_runs,
     group_of,
@@ -83,6 +90,62 @@ def per_seed_curves(
 
 def first_reach(curve: list[tuple[int, float, float]], threshold: float):
     return next(((step, effort) for step, effort, s in curve if s >= threshold), None)
+
+
+def one_factor_apart(a: Group, b: Group) -> str | None:
+    """What differs between two groups of one task ("BD-COACH minus D-COACH", "e=0.01 minus
+    e=0.1"), or None when they are not one factor apart."""
+    if a.task != b.task:
+        return None
+    if a.condition == b.condition:
+        return f"{LABEL.get(a.method, a.method)} minus {LABEL.get(b.method, b.method)}"
+    parts_a, parts_b = (g.condition.split(", ") for g in (a, b))
+    apart = [(x, y) for x, y in zip(parts_a, parts_b) if x != y]
+    if a.method != b.method or len(parts_a) != len(parts_b) or len(apart) != 1:
+        return None
+    return f"{apart[0][0]} minus {apart[0][1]}"
+
+
+def differences(
+    curves: dict[Group, list[SeedCurve]], resamples: int, generator: torch.Generator
+) -> list[dict]:
+    """A minus B for each two groups one factor apart (see the module's docstring)."""
+    rows = []
+    for a, b in itertools.combinations(sorted(curves), 2):
+        if (what := one_factor_apart(a, b)) is None:
+            continue
+        seeds = [[[p for p in c if p[1] != math.inf] for c in curves[g]] for g in (a, b)]
+        # only steps every seed of both evaluated: an unfinished run is compared where it ran
+        common = set.intersection(*({p[0] for p in c} for c in seeds[0] + seeds[1]))
+        if not common:
+            continue
+        last = max(common)
+        row = {
+            "task": a.task,
+            "difference": what,
+            "a_method": a.method,
+            "a_condition": a.condition,
+            "b_method": b.method,
+            "b_condition": b.condition,
+            "a_seeds": len(seeds[0]),
+            "b_seeds": len(seeds[1]),
+            "evaluations": len(common),
+            "last_step": last,
+        }
+        per_seed = {
+            "success_all_evals": [
+                [sum(s for t, _, s in c if t in common) / len(common) for c in group]
+                for group in seeds
+            ],
+            "effort_at_last_step": [
+                [next(e for t, e, _ in c if t == last) for c in group] for group in seeds
+            ],
+        }
+        for label, (values_a, values_b) in per_seed.items():
+            d, lo, hi = bootstrap_difference(values_a, values_b, resamples, generator)
+            row.update({f"{label}_difference": d, f"{label}_low": lo, f"{label}_high": hi})
+        rows.append(row)
+    return rows
 
 
 def main() -> None:
@@ -162,11 +225,15 @@ def main() -> None:
             row.update({f"{label}_mean": m, f"{label}_low": lo, f"{label}_high": hi})
         row["seeds_reaching_threshold"] = len(reached)
         summary_rows.append(row)
+    difference_rows = differences(curves, args.resamples, g)
     for suffix, rows in (
         ("_steps", steps_rows),
         ("_effort", effort_rows),
         ("_summary", summary_rows),
+        ("_differences", difference_rows),
     ):
+        if not rows:  # no two groups one factor apart
+            continue
         with args.out.with_name(name + suffix + ".csv").open("w", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=list(rows[0]))
             writer.writeheader()
@@ -180,6 +247,9 @@ def main() -> None:
     )
     draw(steps_rows, effort_rows, args.out, f"{what}\n95 % bootstrap band")
     print(markdown(summary_rows, args.threshold))
+    if difference_rows:
+        print()
+        print(markdown_differences(difference_rows))
 
 
 def draw(steps_rows: list[dict], effort_rows: list[dict], out: Path, ylabel: str) -> None:
@@ -249,6 +319,29 @@ def markdown(rows: list[dict], threshold: float) -> str:
             f"| {r['seeds']} | {r['final_step']} | {ci(r, 'final_success', '.2f')} | {ci(r, 'final_effort', '.0f')} "
             f"| {r['seeds_reaching_threshold']} | {ci(r, 'step_to_threshold', '.0f')} "
             f"| {ci(r, 'effort_to_threshold', '.0f')} |"
+        )
+    return "\n".join(lines)
+
+
+def markdown_differences(rows: list[dict]) -> str:
+    def ci(r: dict, label: str, fmt: str) -> str:
+        d, lo, hi = (r[f"{label}_{k}"] for k in ("difference", "low", "high"))
+        return f"{d:+{fmt}} [{lo:+{fmt}}, {hi:+{fmt}}]"
+
+    lines = [
+        "| task | A minus B | A | B | seeds A / B | evaluations | mean success over them "
+        "| effort at the last |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in rows:
+        a, b = (
+            f"{LABEL.get(r[f'{x}_method'], r[f'{x}_method'])}, {r[f'{x}_condition']}"
+            for x in ("a", "b")
+        )
+        lines.append(
+            f"| {r['task']} | {r['difference']} | {a} | {b} | {r['a_seeds']} / {r['b_seeds']} "
+            f"| {r['evaluations']} (to step {r['last_step']}) "
+            f"| {ci(r, 'success_all_evals', '.3f')} | {ci(r, 'effort_at_last_step', '.0f')} |"
         )
     return "\n".join(lines)
 

@@ -1,10 +1,12 @@
 """recipes/compare.py: bootstrap intervals and success against the teacher's effort."""
 
 import csv
+import math
 import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import torch
 from omegaconf import OmegaConf
 from test_plot import fake_run
@@ -128,3 +130,55 @@ def test_runs_of_the_person_like_teacher_are_a_group_of_their_own(tmp_path):
     assert group_of(tmp_path / "sim").condition.endswith(
         ", raw oracle, alpha 0.3 tau 1.5e-05, no velocities"
     )
+
+
+def test_bootstrap_difference():
+    from torchrl_coach.runs.results import bootstrap_difference
+
+    g = torch.Generator().manual_seed(0)
+    # constant samples: the difference is exact and every resample gives it
+    assert bootstrap_difference([1.0] * 5, [0.25] * 3, 100, g) == (0.75, 0.75, 0.75)
+    d, lo, hi = bootstrap_difference([0.0, 1.0] * 10, [0.0, 1.0] * 10, 4000, g)
+    assert d == 0.0
+    # two independent means of 20 fair coin flips: the difference's standard error is
+    # sqrt(2 * 0.25 / 20) = 0.158, so the 95 % interval is about -+0.31 (resampling one
+    # sample only would give -+0.22); 0.06 leaves several standard errors of the
+    # 4000-resample quantile estimate
+    assert abs(lo + 0.31) <= 0.06 and abs(hi - 0.31) <= 0.06
+    with pytest.raises(ValueError, match="both samples need values"):
+        bootstrap_difference([], [1.0], 10, g)
+
+
+def test_differences_of_groups_one_factor_apart():
+    from compare import differences, one_factor_apart
+
+    from torchrl_coach.runs.results import Group
+
+    bd, d = (Group("plate-slide", m, "e=0.1, K=15000, relative") for m in ("bd_coach", "d_coach"))
+    small_e = Group("plate-slide", "d_coach", "e=0.01, K=15000, relative")
+    two_apart = Group("plate-slide", "bd_coach", "e=0.01, K=3000, relative")
+    other_task = Group("drawer-open", "d_coach", "e=0.1, K=15000, relative")
+    assert one_factor_apart(bd, d) == "BD-COACH minus D-COACH"
+    assert one_factor_apart(small_e, d) == "e=0.01 minus e=0.1"
+    assert one_factor_apart(two_apart, small_e) is None  # method and K
+    assert one_factor_apart(two_apart, d) is None
+    assert one_factor_apart(d, other_task) is None
+
+    def curve(successes: list[float], corrections: float) -> list:
+        return [(100 * (i + 1), corrections * (i + 1), s) for i, s in enumerate(successes)]
+
+    curves = {
+        bd: [curve([0.0, 1.0, 1.0], 10.0), curve([0.0, 1.0, 1.0], 10.0)],
+        # an unfinished seed: nothing past step 200 (the marker compare.py appends)
+        d: [curve([1.0, 1.0, 1.0], 12.0), curve([0.5, 1.0], 12.0) + [(200, math.inf, math.nan)]],
+        two_apart: [curve([1.0, 1.0, 1.0], 1.0)],
+        other_task: [curve([1.0, 1.0, 1.0], 1.0)],
+    }
+    rows = differences(curves, 50, torch.Generator().manual_seed(0))
+    assert [(r["a_method"], r["b_method"]) for r in rows] == [("bd_coach", "d_coach")]
+    (row,) = rows
+    assert (row["evaluations"], row["last_step"]) == (2, 200)  # the steps every seed has
+    # per seed over steps 100 and 200: BD-COACH 0.5 and 0.5, D-COACH 1.0 and 0.75
+    assert row["success_all_evals_difference"] == 0.5 - 0.875
+    assert row["effort_at_last_step_difference"] == 20.0 - 24.0
+    assert row["effort_at_last_step_low"] == row["effort_at_last_step_high"] == -4.0

@@ -153,6 +153,28 @@ def bootstrap_interval(
     return float(x.mean()), float(low), float(high)
 
 
+def bootstrap_difference(
+    a: list[float], b: list[float], resamples: int, generator: torch.Generator
+) -> tuple[float, float, float]:
+    """``(mean(a) - mean(b), low, high)``: the difference and its 95 % percentile bootstrap interval.
+
+    ``a`` and ``b`` are two independent samples (the seeds of two runs), so each is resampled
+    on its own: the interval is that of the difference of the two resampled means.
+    """
+    x, y = (torch.tensor(v, dtype=torch.float64) for v in (a, b))
+    if x.numel() == 0 or y.numel() == 0:
+        raise ValueError(f"both samples need values, got {x.numel()} and {y.numel()}")
+    # a before b, from the one generator: the same seed gives the same interval
+    means = [
+        v[torch.randint(0, v.numel(), (resamples, v.numel()), generator=generator)].mean(-1)
+        for v in (x, y)
+    ]
+    low, high = torch.quantile(
+        means[0] - means[1], torch.tensor([0.025, 0.975], dtype=torch.float64)
+    )
+    return float(x.mean() - y.mean()), float(low), float(high)
+
+
 def mean_std(values: list[float]) -> tuple[float, float]:
     m = sum(values) / len(values)
     var = sum((v - m) ** 2 for v in values) / len(values)
