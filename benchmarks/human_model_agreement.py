@@ -1,0 +1,102 @@
+"""How well a trained BD-COACH human model predicts its teacher where the final policy goes.
+
+    python benchmarks/human_model_agreement.py <run folders> [--episodes 5]
+
+BD-COACH's batch update moves the policy on replayed states by ``e * H(s, pi(s))``: the
+human model's feedback replaces the teacher's. This script runs each seed's final policy
+alone (deterministic actions, ``--episodes`` episodes on env seeds 10000 + seed, as the
+evaluations do) and, at every step, compares ``H(s, pi(s))`` with the feedback the run's
+teacher would give there if it always spoke (``P_h = 1``: ``sign(a_oracle - a)`` where the
+difference exceeds epsilon, with the run's ``teacher.oracle_action``). It prints, per run:
+
+* ``corrected dims``: the share of (step, dimension) pairs where the teacher would correct,
+  and ``saturated``: the share where the oracle's own action lies beyond the action bounds
+  (a policy at the bound is corrected there all the same, as the thesis' teacher does);
+* ``H . h``: the mean of ``H * h`` over those pairs: 1 when the model gives the full
+  correction, 0 when it gives nothing, negative when it pushes the wrong way;
+* ``wrong sign``: the share of those pairs with ``H * h < 0``;
+* ``|H| where h = 0``: the mean push where the teacher would leave the dimension alone.
+
+A run without a human model (D-COACH) gets the first number only: how far its policy is from
+the teacher's where it goes.
+
+Measures the trained models, not the training: run it on finished runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import torch
+from omegaconf import OmegaConf
+from tensordict import TensorDictBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
+
+from torchrl_coach.runs.experiment import load_policy, make_base_env, make_simulated_teacher
+from torchrl_coach.runs.results import find_runs, run_config, seed_of
+
+
+def episode_pairs(run: Path, episodes: int) -> tuple[torch.Tensor, ...]:
+    """``(H, h, oracle's action)`` at every step of ``episodes`` episodes of the run's final
+    policy (``H`` is NaN without a human model)."""
+    policy, human_model, _ = load_policy(run)
+    cfg = run_config(run)
+    seed = seed_of(run)
+    env = make_base_env(cfg, seed=10_000 + seed)
+    always = OmegaConf.merge(cfg, {"teacher": {"alpha": 1.0, "tau": 0.0}})
+    always.teacher.kind = "simulated"  # the oracle's signs, also for a person-like run
+    teacher = make_simulated_teacher(always, seed=seed)
+    predicted, given, expert = [], [], []
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        for _ in range(episodes):
+            td: TensorDictBase = env.reset()
+            teacher.reset()
+            for _ in range(env.max_episode_steps):
+                td = policy(td)
+                given.append(teacher(td))
+                expert.append(teacher.oracle.action(td))
+                predicted.append(
+                    torch.full_like(given[-1], torch.nan)
+                    if human_model is None
+                    else human_model(td.clone())["predicted_feedback"]
+                )
+                td = env.step(td)
+                if bool(td["next", "done"].any()):
+                    break
+                td = step_mdp(td)
+    return torch.stack(predicted), torch.stack(given), torch.stack(expert).to(given[0])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("runs", nargs="+", type=Path, help="BD-COACH run folders")
+    parser.add_argument("--episodes", type=int, default=5)
+    args = parser.parse_args()
+    if args.episodes < 1:
+        parser.error(f"--episodes must be >= 1, got {args.episodes}")
+    for folder in args.runs:
+        seeds = find_runs([folder])
+        if not seeds:
+            parser.error(f"no run folders under {folder}")
+        H, h, expert = (
+            torch.cat(x) for x in zip(*(episode_pairs(r, args.episodes) for r in seeds))
+        )
+        corrected = h != 0
+        along = (H * h)[corrected]
+        cfg = run_config(seeds[0])
+        text = (
+            f"{folder} ({cfg.env.name}, {cfg.method.name}, {len(seeds)} seeds, "
+            f"{H.shape[0]} steps): corrected dims {corrected.float().mean():.2f} "
+            f"(saturated {(expert.abs() > 1).float().mean():.2f})"
+        )
+        if not H.isnan().any():
+            text += (
+                f", H . h {along.mean():.2f}, wrong sign {(along < 0).float().mean():.2f}, "
+                f"|H| where h = 0 {H[~corrected].abs().mean():.2f}"
+            )
+        print(text)
+
+
+if __name__ == "__main__":
+    main()
