@@ -130,6 +130,12 @@ def test_runs_of_the_person_like_teacher_are_a_group_of_their_own(tmp_path):
     assert group_of(tmp_path / "sim").condition.endswith(
         ", raw oracle, alpha 0.3 tau 1.5e-05, no velocities"
     )
+    # and at another threshold epsilon than the default
+    OmegaConf.save(OmegaConf.merge(OmegaConf.load(config), {"teacher": {"epsilon": 0.3}}), config)
+    run_config.cache_clear()
+    assert group_of(tmp_path / "sim").condition.endswith(
+        ", raw oracle, alpha 0.3 tau 1.5e-05, epsilon 0.3, no velocities"
+    )
 
 
 def test_bootstrap_difference():

@@ -22,7 +22,7 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl_coach.runs.tracking import LOG_SUBDIR, read_scalars
 from torchrl_coach.runs.wandb_runs import WandbRun
 from torchrl_coach.settings import teacher_as_saved
-from torchrl_coach.teachers.simulated import THESIS_ALPHA, THESIS_TAU
+from torchrl_coach.teachers.simulated import DEFAULT_EPSILON, THESIS_ALPHA, THESIS_TAU
 
 #: A run folder, or a run read from W&B (an offline run file or a CSV export)
 Run = Path | WandbRun
@@ -129,6 +129,8 @@ def group_of(run: Run) -> Group:
         rate = (teacher.get("alpha", THESIS_ALPHA), teacher.get("tau", THESIS_TAU))
         if rate != (THESIS_ALPHA, THESIS_TAU):
             condition += f", alpha {teacher.alpha} tau {teacher.tau}"  # not the thesis' P_h
+        if float(teacher.get("epsilon", DEFAULT_EPSILON)) != DEFAULT_EPSILON:
+            condition += f", epsilon {teacher.epsilon}"
     elif teacher.get("kind") == "person":
         # its rate of noticing (P_h) sets how many corrections a training gets
         condition += f", person-like teacher, alpha {teacher.alpha}"

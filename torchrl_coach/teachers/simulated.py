@@ -29,6 +29,9 @@ from torchrl_coach import settings
 
 #: The thesis' feedback probability P_h = alpha * exp(-tau * t) (section 4.1.5, Table 4.1).
 THESIS_ALPHA, THESIS_TAU = 0.9, 1.5e-5
+#: The per-dimension threshold under which no correction is given; the thesis does not state
+#: one, and 0.1 reproduces its feedback counts.
+DEFAULT_EPSILON = 0.1
 
 
 class Oracle(abc.ABC):
@@ -146,7 +149,7 @@ class SimulatedTeacher(Teacher):
         *,
         alpha: float = THESIS_ALPHA,
         tau: float = THESIS_TAU,
-        epsilon: float = 0.1,
+        epsilon: float = DEFAULT_EPSILON,
         seed: int | Sequence[int] | None = None,
     ) -> None:
         super().__init__()
