@@ -99,11 +99,24 @@ def one_factor_apart(a: Group, b: Group) -> str | None:
         return None
     if a.condition == b.condition:
         return f"{LABEL.get(a.method, a.method)} minus {LABEL.get(b.method, b.method)}"
-    parts_a, parts_b = (g.condition.split(", ") for g in (a, b))
-    apart = [(x, y) for x, y in zip(parts_a, parts_b) if x != y]
-    if a.method != b.method or len(parts_a) != len(parts_b) or len(apart) != 1:
+    if a.method != b.method:
         return None
-    return f"{apart[0][0]} minus {apart[0][1]}"
+    parts_a, parts_b = (g.condition.split(", ") for g in (a, b))
+    if len(parts_a) == len(parts_b):
+        apart = [(x, y) for x, y in zip(parts_a, parts_b) if x != y]
+        return f"{apart[0][0]} minus {apart[0][1]}" if len(apart) == 1 else None
+    # a setting named only where it is not the default ("epsilon 0.3", "no velocities")
+    longer, shorter = (parts_a, parts_b) if len(parts_a) > len(parts_b) else (parts_b, parts_a)
+    extra = [x for x in longer if x not in shorter]
+    if (
+        len(longer) != len(shorter) + 1
+        or len(extra) != 1
+        or [x for x in longer if x != extra[0]] != shorter
+    ):
+        return None
+    return (
+        f"with {extra[0]} minus without" if longer is parts_a else f"without {extra[0]} minus with"
+    )
 
 
 def differences(
@@ -232,9 +245,11 @@ def main() -> None:
         ("_summary", summary_rows),
         ("_differences", difference_rows),
     ):
-        if not rows:  # no two groups one factor apart
+        path = args.out.with_name(name + suffix + ".csv")
+        if not rows:  # no two groups one factor apart: no table, nor an older one
+            path.unlink(missing_ok=True)
             continue
-        with args.out.with_name(name + suffix + ".csv").open("w", newline="") as f:
+        with path.open("w", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=list(rows[0]))
             writer.writeheader()
             writer.writerows(

@@ -169,6 +169,10 @@ def test_differences_of_groups_one_factor_apart():
     assert one_factor_apart(two_apart, small_e) is None  # method and K
     assert one_factor_apart(two_apart, d) is None
     assert one_factor_apart(d, other_task) is None
+    coarse = Group("plate-slide", "d_coach", "e=0.1, K=15000, relative, epsilon 0.3")
+    assert one_factor_apart(coarse, d) == "with epsilon 0.3 minus without"
+    assert one_factor_apart(d, coarse) == "without epsilon 0.3 minus with"
+    assert one_factor_apart(coarse, small_e) is None  # e and epsilon
 
     def curve(successes: list[float], corrections: float) -> list:
         return [(100 * (i + 1), corrections * (i + 1), s) for i, s in enumerate(successes)]
