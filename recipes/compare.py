@@ -34,6 +34,7 @@ import argparse
 import csv
 import itertools
 import math
+import zlib
 from collections import defaultdict
 from pathlib import Path
 
@@ -92,6 +93,13 @@ def first_reach(curve: list[tuple[int, float, float]], threshold: float):
     return next(((step, effort) for step, effort, s in curve if s >= threshold), None)
 
 
+def stream(seed: int, *groups: Group) -> torch.Generator:
+    """The resampling stream of one group (or one pair of groups), from ``--seed`` and the
+    groups' names alone: a group's intervals stay the same when other groups are added."""
+    key = "|".join(f"{g.task}/{g.method}/{g.condition}" for g in groups)
+    return torch.Generator().manual_seed(zlib.crc32(f"{seed}|{key}".encode()))
+
+
 def one_factor_apart(a: Group, b: Group) -> str | None:
     """What differs between two groups of one task ("BD-COACH minus D-COACH", "e=0.01 minus
     e=0.1"), or None when they are not one factor apart."""
@@ -119,9 +127,7 @@ def one_factor_apart(a: Group, b: Group) -> str | None:
     )
 
 
-def differences(
-    curves: dict[Group, list[SeedCurve]], resamples: int, generator: torch.Generator
-) -> list[dict]:
+def differences(curves: dict[Group, list[SeedCurve]], resamples: int, seed: int) -> list[dict]:
     """A minus B for each two groups one factor apart (see the module's docstring)."""
     rows = []
     for a, b in itertools.combinations(sorted(curves), 2):
@@ -154,8 +160,9 @@ def differences(
                 [next(e for t, e, _ in c if t == last) for c in group] for group in seeds
             ],
         }
+        g = stream(seed, a, b)
         for label, (values_a, values_b) in per_seed.items():
-            d, lo, hi = bootstrap_difference(values_a, values_b, resamples, generator)
+            d, lo, hi = bootstrap_difference(values_a, values_b, resamples, g)
             row.update({f"{label}_difference": d, f"{label}_low": lo, f"{label}_high": hi})
         rows.append(row)
     return rows
@@ -200,11 +207,11 @@ def main() -> None:
         )
     if not curves:
         parser.error(f"no evaluated runs under {args.roots}")
-    g = torch.Generator().manual_seed(args.seed)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     name = args.out.name
     steps_rows, effort_rows, summary_rows = [], [], []
     for group, seeds in sorted(curves.items()):
+        g = stream(args.seed, group)
         key = {"task": group.task, "method": group.method, "condition": group.condition}
         for step in sorted({p[0] for c in seeds for p in c}):
             values = [s for c in seeds for st, e, s in c if st == step and e != math.inf]
@@ -238,7 +245,7 @@ def main() -> None:
             row.update({f"{label}_mean": m, f"{label}_low": lo, f"{label}_high": hi})
         row["seeds_reaching_threshold"] = len(reached)
         summary_rows.append(row)
-    difference_rows = differences(curves, args.resamples, g)
+    difference_rows = differences(curves, args.resamples, args.seed)
     for suffix, rows in (
         ("_steps", steps_rows),
         ("_effort", effort_rows),

@@ -184,7 +184,7 @@ def test_differences_of_groups_one_factor_apart():
         two_apart: [curve([1.0, 1.0, 1.0], 1.0)],
         other_task: [curve([1.0, 1.0, 1.0], 1.0)],
     }
-    rows = differences(curves, 50, torch.Generator().manual_seed(0))
+    rows = differences(curves, 50, seed=0)
     assert [(r["a_method"], r["b_method"]) for r in rows] == [("bd_coach", "d_coach")]
     (row,) = rows
     assert (row["evaluations"], row["last_step"]) == (2, 200)  # the steps every seed has
@@ -192,3 +192,10 @@ def test_differences_of_groups_one_factor_apart():
     assert row["success_all_evals_difference"] == 0.5 - 0.875
     assert row["effort_at_last_step_difference"] == 20.0 - 24.0
     assert row["effort_at_last_step_low"] == row["effort_at_last_step_high"] == -4.0
+    # each pair resamples from its own stream: adding a group leaves the others' intervals be
+    curves[bd] = [curve([0.0, 1.0, 1.0], 10.0), curve([1.0, 0.0, 1.0], 11.0)]
+    alone = differences(curves, 200, seed=0)
+    curves[small_e] = [curve([0.0, 0.0, 1.0], 20.0)] * 2
+    grown = differences(curves, 200, seed=0)
+    assert len(grown) == len(alone) + 1 and alone[0] in grown
+    assert alone[0]["success_all_evals_low"] < alone[0]["success_all_evals_high"]  # not constant
