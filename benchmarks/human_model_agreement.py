@@ -29,12 +29,13 @@ import argparse
 from pathlib import Path
 
 import torch
-from omegaconf import OmegaConf
 from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
-from torchrl_coach.runs.experiment import load_policy, make_base_env, make_simulated_teacher
+from torchrl_coach.envs import make_oracle
+from torchrl_coach.runs.experiment import load_policy, make_base_env
 from torchrl_coach.runs.results import find_runs, run_config, seed_of
+from torchrl_coach.teachers.simulated import SimulatedTeacher
 
 
 def episode_pairs(run: Path, episodes: int) -> tuple[torch.Tensor, ...]:
@@ -44,9 +45,13 @@ def episode_pairs(run: Path, episodes: int) -> tuple[torch.Tensor, ...]:
     cfg = run_config(run)
     seed = seed_of(run)
     env = make_base_env(cfg, seed=10_000 + seed)
-    always = OmegaConf.merge(cfg, {"teacher": {"alpha": 1.0, "tau": 0.0}})
-    always.teacher.kind = "simulated"  # the oracle's signs, also for a person-like run
-    teacher = make_simulated_teacher(always, seed=seed)
+    # the oracle's signs at P_h = 1, without the run's teacher noise, also for a person-like run
+    teacher = SimulatedTeacher(
+        make_oracle(cfg.env.name, oracle_action=str(cfg.teacher.get("oracle_action", "raw"))),
+        alpha=1.0,
+        tau=0.0,
+        epsilon=float(cfg.teacher.epsilon),
+    )
     predicted, given, expert = [], [], []
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(episodes):
@@ -70,7 +75,7 @@ def episode_pairs(run: Path, episodes: int) -> tuple[torch.Tensor, ...]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("runs", nargs="+", type=Path, help="BD-COACH run folders")
+    parser.add_argument("runs", nargs="+", type=Path, help="run folders (many-seeds or single)")
     parser.add_argument("--episodes", type=int, default=5)
     args = parser.parse_args()
     if args.episodes < 1:
