@@ -18,7 +18,9 @@ difference exceeds epsilon, with the run's ``teacher.oracle_action``). It prints
 * ``|H| where h = 0``: the mean push where the teacher would leave the dimension alone.
 
 A run without a human model (D-COACH) gets the first number only: how far its policy is from
-the teacher's where it goes.
+the teacher's where it goes. Where the folder holds a many-seeds run state (``checkpoint.pt``),
+``h = 0 stored`` is the share of zero entries of ``h`` in its seeds' final corrections buffers:
+what the human model learned from.
 
 Measures the trained models, not the training: run it on finished runs.
 """
@@ -33,6 +35,7 @@ from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from torchrl_coach.envs import make_oracle
+from torchrl_coach.runs.checkpoint import load_checkpoint
 from torchrl_coach.runs.experiment import load_policy, make_base_env
 from torchrl_coach.runs.results import find_runs, run_config, seed_of
 from torchrl_coach.teachers.simulated import SimulatedTeacher
@@ -73,6 +76,18 @@ def episode_pairs(run: Path, episodes: int) -> tuple[torch.Tensor, ...]:
     return torch.stack(predicted), torch.stack(given), torch.stack(expert).to(given[0])
 
 
+def stored_zero_share(folder: Path) -> float | None:
+    """The share of ``h = 0`` entries in the filled rows of the run state's buffers."""
+    path = folder / "checkpoint.pt"
+    if not path.is_file():
+        return None
+    payload, _ = load_checkpoint(path)  # tensors and plain values only
+    buffer = payload["updater"]["buffer"]
+    feedback = buffer["storage"]["feedback"]  # (seeds, K, action dims)
+    filled = [feedback[i, :n] for i, n in enumerate(buffer["len"])]
+    return float(sum((f == 0).sum() for f in filled) / sum(f.numel() for f in filled))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", type=Path, help="run folders (many-seeds or single)")
@@ -100,6 +115,9 @@ def main() -> None:
                 f", H . h {along.mean():.2f}, wrong sign {(along < 0).float().mean():.2f}, "
                 f"|H| where h = 0 {H[~corrected].abs().mean():.2f}"
             )
+        zeros = stored_zero_share(folder)
+        if zeros is not None:
+            text += f", h = 0 stored {zeros:.2f}"
         print(text)
 
 
