@@ -17,7 +17,8 @@ see ``torchrl_coach/runs/grid.py``), and writes, per group:
 * ``<out>_summary.csv``: final success, and the effort and step at which each seed's
   success first reached ``--threshold`` (seeds that never did are counted apart);
 * ``<out>_differences.csv``: for each two groups of a task one factor apart (the method, or
-  one part of the condition such as e), A minus B in each seed's mean success over the
+  one part of the condition such as e; a setting only one of two methods has, such as K
+  beside COACH, is not a factor), A minus B in each seed's mean success over the
   evaluation steps both have, and in the effort at the last of them, with 95 % bootstrap
   intervals (each group's seeds resampled on their own);
 * ``<out>.png/.pdf``: both curves, with the bands; the summary and the differences as
@@ -100,15 +101,30 @@ def stream(seed: int, *groups: Group) -> torch.Generator:
     return torch.Generator().manual_seed(zlib.crc32(f"{seed}|{key}".encode()))
 
 
+def _setting_names(condition: str) -> set[str]:
+    """The method's settings a condition names ("e", "K", "T", "p": its ``name=value`` parts)."""
+    return {part.partition("=")[0] for part in condition.split(", ") if "=" in part}
+
+
+def _without_own_settings(condition: str, shared: set[str]) -> list[str]:
+    """The condition's parts less the ``name=value`` settings not in ``shared``."""
+    return [p for p in condition.split(", ") if "=" not in p or p.partition("=")[0] in shared]
+
+
 def one_factor_apart(a: Group, b: Group) -> str | None:
     """What differs between two groups of one task ("BD-COACH minus D-COACH", "e=0.01 minus
     e=0.1"), or None when they are not one factor apart."""
     if a.task != b.task:
         return None
-    if a.condition == b.condition:
-        return f"{LABEL.get(a.method, a.method)} minus {LABEL.get(b.method, b.method)}"
     if a.method != b.method:
-        return None
+        # Methods with different settings (COACH has no K, DAgger neither e nor K but T and p)
+        # are one factor apart when the settings both have, and the rest, are the same.
+        shared = _setting_names(a.condition) & _setting_names(b.condition)
+        if _without_own_settings(a.condition, shared) != _without_own_settings(b.condition, shared):
+            return None
+        return f"{LABEL.get(a.method, a.method)} minus {LABEL.get(b.method, b.method)}"
+    if a.condition == b.condition:
+        return None  # the same group
     parts_a, parts_b = (g.condition.split(", ") for g in (a, b))
     if len(parts_a) == len(parts_b):
         apart = [(x, y) for x, y in zip(parts_a, parts_b) if x != y]
@@ -172,7 +188,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("roots", nargs="+", type=Path, help="folders holding run folders")
     parser.add_argument(
-        "--grid", action="store_true", help="the roots hold published grid cells (results/grid)"
+        "--grid",
+        action="store_true",
+        help="the roots hold published grid cells (results/grid), or are <cell>_seeds.csv files",
     )
     parser.add_argument("--out", type=Path, default=Path("figures/compare"))
     parser.add_argument(
@@ -199,6 +217,9 @@ def main() -> None:
     if args.grid:
         if args.select:
             parser.error("--select chooses run folders; with --grid give the cells' folders")
+        wrong = [r for r in args.roots if not (r.is_dir() or r.name.endswith("_seeds.csv"))]
+        if wrong:
+            parser.error(f"with --grid give folders or <cell>_seeds.csv files, not {wrong[0]}")
         curves = published_seed_curves(args.roots)
     else:
         curves = per_seed_curves(

@@ -173,6 +173,17 @@ def test_differences_of_groups_one_factor_apart():
     assert one_factor_apart(coarse, d) == "with epsilon 0.3 minus without"
     assert one_factor_apart(d, coarse) == "without epsilon 0.3 minus with"
     assert one_factor_apart(coarse, small_e) is None  # e and epsilon
+    # the baselines: a setting one method does not have is not a factor
+    coach = Group("plate-slide", "coach", "e=0.1, relative")
+    dagger = Group("plate-slide", "dagger", "T=5000, p=0.5 decay, relative")
+    assert one_factor_apart(coach, bd) == "COACH minus BD-COACH"
+    assert one_factor_apart(dagger, d) == "DAgger minus D-COACH"
+    assert one_factor_apart(dagger, coach) == "DAgger minus COACH"
+    assert one_factor_apart(coach, small_e) is None  # method and e
+    assert one_factor_apart(coach, coarse) is None  # method and epsilon
+    assert one_factor_apart(Group("plate-slide", "coach", "e=0.01, relative"), coach) == (
+        "e=0.01 minus e=0.1"
+    )
 
     def curve(successes: list[float], corrections: float) -> list:
         return [(100 * (i + 1), corrections * (i + 1), s) for i, s in enumerate(successes)]

@@ -85,6 +85,10 @@ def test_grid_publishes_each_cell_and_skips_finished_ones(tmp_path):
     from_runs = per_seed_curves(find_runs([tmp_path / "multirun"]))
     from_results = published_seed_curves([tmp_path / "results"])
     assert len(from_results) == 2 and from_results == from_runs
+    one_cell = published / f"{CELL.format(e='1.0')}_seeds.csv"
+    assert list(published_seed_curves([one_cell])) == [
+        g for g in from_results if g.condition.startswith("e=1.0")
+    ]
     cell_dir = tmp_path / "multirun" / "plate-slide" / "bd_coach" / CELL.format(e="0.1")
     logs = sorted(cell_dir.rglob("logs/scalars/**/*.csv"))  # the aggregate's and the seeds'
     assert any(AGGREGATE_PREFIX in p.relative_to(cell_dir).as_posix() for p in logs)

@@ -289,10 +289,15 @@ def published_seed_curves(roots: list[Path]) -> dict[Group, list[SeedCurve]]:
     Reads each ``<cell>_seeds.csv`` that :mod:`torchrl_coach.runs.grid` writes beside the
     cell's ``<cell>_final.csv`` (which names its task, method and condition), so the figures
     and intervals of a grid can be made again from ``results/`` alone, without the run folders.
+    A root may also be one cell's ``<cell>_seeds.csv`` (a few cells of a larger grid).
+    Cells of one group (the same task, method and condition: one cell per seed, as DAgger's
+    are) make one group of all their seeds.
     """
     out: dict[Group, list[SeedCurve]] = defaultdict(list)
     for root in roots:
-        for seeds_csv in sorted(root.rglob("*_seeds.csv")):
+        if root.is_file() and not root.name.endswith("_seeds.csv"):
+            raise ValueError(f"{root} is not a grid cell's <cell>_seeds.csv nor a folder")
+        for seeds_csv in [root] if root.is_file() else sorted(root.rglob("*_seeds.csv")):
             final_csv = seeds_csv.with_name(seeds_csv.name[: -len("_seeds.csv")] + "_final.csv")
             with final_csv.open(newline="") as f:
                 final = next(csv.DictReader(f))
