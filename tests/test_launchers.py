@@ -103,6 +103,25 @@ def test_figure_configs_sweep_the_thesis_grid(figure):
             assert (bd_coach.error_magnitude, bd_coach.buffer_size) == (0.1, 15000)
 
 
+def test_baselines_config_trains_figure_5_1s_e_0_1_cells_with_the_other_methods():
+    from torchrl_coach.runs.grid import experiment_settings
+
+    with initialize_config_dir(str(ROOT / "configs"), version_base="1.3"):
+        cfg = compose("train", ["+experiment=baselines"], return_hydra_config=True)
+        assert dict(cfg.hydra.sweeper.params) == {
+            "env": TASKS,
+            "method": "coach",
+            "error_magnitude": "0.1",
+        }
+        assert cfg.grid.figure == "baselines" and cfg.hydra.sweep.dir == "multirun/baselines"
+        assert cfg.num_seeds == 10
+        overrides = ["error_magnitude=0.1", "method=coach", "num_seeds=10"]
+        fig5_1 = compose("train", ["+experiment=fig5_1", *overrides])
+        baselines = compose("train", ["+experiment=baselines", *overrides])
+    # the same training as a Figure 5.1 cell of that method (what differs says where it goes)
+    assert experiment_settings(baselines) == experiment_settings(fig5_1)
+
+
 def test_joblib_launcher_runs_two_jobs(tmp_path):
     pytest.importorskip("hydra_plugins.hydra_joblib_launcher", reason='pip install -e ".[test]"')
     out = multirun(tmp_path, "hydra/launcher=joblib", "hydra.launcher.n_jobs=2")
