@@ -26,6 +26,9 @@ best:
   d_coach:
     error_magnitude: 0.1
     buffer_size: 15000
+  coach:                     # basic COACH (Algorithm 2) at the e of the other two; it has no buffer
+    error_magnitude: 0.1
+    buffer_size: 15000       # not used
   hg_dagger:
     error_magnitude: 0.1     # not used
     buffer_size: 15000       # not used
@@ -36,7 +39,7 @@ total_steps: 75000
 eval_interval: 2500
 eval_episodes: 5
 seed: 0
-num_seeds: 5                 # at least 5 seeds per cell (issue 17)
+num_seeds: 5                 # 5 seeds per cell
 teacher:                     # the simulated teacher of section 4.1.5, plus one noise model
   kind: simulated
   alpha: 0.9
