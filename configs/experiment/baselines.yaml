@@ -1,5 +1,6 @@
 # @package _global_
-# The thesis' other two algorithms beside BD-COACH and D-COACH (docs/results.md, "Baselines"):
+# The thesis' other two algorithms beside BD-COACH and D-COACH (docs/results.md, "Baselines with
+# the thesis' teacher"):
 # basic COACH (Algorithm 2) at Figure 5.1's settings with e = 0.1 (relative observations,
 # 75000 steps, the thesis' teacher), 10 seeds per task, as a resumable grid whose cells go to
 # results/grid/baselines/<task>/<method>/:
