@@ -148,6 +148,18 @@ def test_a_file_with_other_objects_is_refused_then_converted(tmp_path):
     assert proc.returncode != 0 and "not a torchrl_coach checkpoint" in proc.stderr
 
 
+def test_convert_refuses_a_crafted_file_without_running_it(tmp_path):
+    from torchrl_coach.runs.checkpoint import convert
+
+    marker = tmp_path / "ran"
+    path = craft(tmp_path / "checkpoint.pt", {"task": "plate-slide"}, marker)
+    assert_armed(path, marker)
+    with pytest.raises(CheckpointError, match="posix.system") as err:
+        convert(path)
+    assert "cannot be converted" in str(err.value)
+    assert not marker.exists()
+
+
 def test_generator_states_and_plain_meta_round_trip(tmp_path):
     g = torch.Generator().manual_seed(3)
     path = save_checkpoint(

@@ -10,7 +10,8 @@ whatever a crafted file names. What is saved is therefore kept to those types
 (random generator states are tensors, meta and counters plain dicts).
 
 A file from elsewhere that holds other objects is refused, with the name of the
-first one. One you made yourself and trust can be rewritten in plain types::
+first one. One whose other objects are numpy arrays and scalars (as older checkpoints
+held) can be rewritten in plain types, itself read without running code::
 
     python -m torchrl_coach.runs.checkpoint convert path/to/checkpoint.pt
 """
@@ -161,17 +162,39 @@ def plain(value: Any) -> Any:
     return str(value)
 
 
-def convert(path: str | Path) -> Path:
-    """Rewrites a trusted ``torch.save`` file as a checkpoint of plain values.
+_NUMPY_CORE = getattr(np, "_core", None) or np.core  # numpy 2 renamed numpy.core
+#: What :func:`convert` reads besides tensors and plain values: numpy arrays and scalars, as
+#: older checkpoints held them. Rebuilding them runs no code of the file's choosing (an
+#: object array's items pass through the same restricted unpickler).
+NUMPY_GLOBALS = [
+    np.ndarray,
+    np.dtype,
+    _NUMPY_CORE.multiarray._reconstruct,
+    _NUMPY_CORE.multiarray.scalar,
+    *{type(np.dtype(t)) for t in (np.bool_, np.int32, np.int64, np.float32, np.float64)},
+]
 
-    This is the one place that unpickles in full: call it only on a file you made.
-    Objects are replaced by what :func:`plain` makes of them; the result is
-    read back with :func:`load_checkpoint` before this returns.
+
+def convert(path: str | Path) -> Path:
+    """Rewrites a ``torch.save`` file holding numpy values as a checkpoint of plain values.
+
+    Reads with ``weights_only=True``, numpy's array and scalar types allowed
+    (:data:`NUMPY_GLOBALS`); a file naming any other class or function is refused, not run.
+    numpy values are replaced by what :func:`plain` makes of them; the result is read back
+    with :func:`load_checkpoint` before this returns.
     """
     path = Path(path)
-    # Full unpickling on purpose: converting a trusted file of objects is this function's job;
-    # no loader calls it (they all read with weights_only=True).
-    data = torch.load(path, map_location="cpu", weights_only=False)
+    try:
+        with torch.serialization.safe_globals(NUMPY_GLOBALS):
+            data = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as err:
+        found = torch.serialization.get_unsafe_globals_in_checkpoint(path)
+        allowed = {f"{g.__module__}.{g.__qualname__}" for g in NUMPY_GLOBALS}
+        other = sorted(set(found) - allowed) or [str(err).splitlines()[0]]
+        raise CheckpointError(
+            f"{path} holds objects other than tensors, plain and numpy values "
+            f"({', '.join(other)}); they are not unpickled, so it cannot be converted."
+        ) from None
     if isinstance(data, Mapping) and data.get("format") == FORMAT:
         payload, meta = data["payload"], data["meta"]
     else:
@@ -186,7 +209,7 @@ def convert(path: str | Path) -> Path:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         prog="python -m torchrl_coach.runs.checkpoint",
-        description="Rewrite a trusted checkpoint in tensors and plain values.",
+        description="Rewrite a checkpoint holding numpy values in tensors and plain values.",
     )
     parser.add_argument("command", choices=["convert"])
     parser.add_argument("paths", nargs="+", type=Path)
