@@ -23,7 +23,7 @@ teacher:
   tau: 1.5e-5
   epsilon: 0.1               # no correction on a dimension within epsilon of the oracle
   oracle_action: raw         # raw (the thesis: h = sign(a_oracle - a), the oracle as it is) | clipped | normalized
-  noise:                     # a teacher that makes mistakes (torchrl_coach/teacher_noise.py); 0: off
+  noise:                     # a teacher that makes mistakes (torchrl_coach/teachers/noise.py); 0: off
     sign_flip: 0.0           # p: each dimension's sign wrong with probability p
     direction_deg: 0.0       # theta: a* - a rotated by theta degrees (random direction) before the sign
     missed: 0.0              # p: a step's feedback dropped with probability p

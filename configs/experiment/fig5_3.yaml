@@ -6,13 +6,13 @@
 #   python recipes/train.py -m +experiment=fig5_3
 #   python recipes/plot.py multirun/chapter5 --select <its cells> --out figures/fig5_3  (docs/results.md)
 #
-# The best (e, K) per method, read from the fig5_1 / fig5_2 runs made here (5 seeds each,
-# docs/results.md): on plate-slide every cell of both methods ends at 100% and the mean success
-# over all evaluations lies within 0.95-0.99 for every cell, differences of one episode in a
-# hundred, so no cell is better than the defaults; both methods run at e = 0.1, K = 15000. The
-# thesis' text suggests e = 1, K = 3000 for D-COACH (`best.d_coach.error_magnitude=1.0
-# best.d_coach.buffer_size=3000` on the command line). error_magnitude / buffer_size follow the
-# job's method through the interpolations below; setting them on the command line overrides both.
+# The best (e, K) per method: recipes/best_setting.py chooses it from the published cells of
+# Figures 5.1 and 5.2 (the thesis' rule, section 4.1.1: one combination per method; scored
+# by the mean success over all evaluations, averaged over seeds and tasks) and prints the
+# best.<method>.* overrides to run with. The values below are its choice on the cells
+# published so far (docs/results.md, "Figure 5.3"), and were the choice of the clipped-oracle
+# ablation too. error_magnitude / buffer_size follow the job's method through the
+# interpolations below; setting them on the command line overrides both.
 best:
   bd_coach:
     error_magnitude: 0.1

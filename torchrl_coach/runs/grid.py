@@ -61,7 +61,7 @@ SEED_COLUMNS = (
     "cumulative_corrections",
     "buffer_size",
     "feedback_probability",
-    "teacher_wrong_corrections",  # with teacher.noise (torchrl_coach/teacher_noise.py)
+    "teacher_wrong_corrections",  # with teacher.noise (torchrl_coach/teachers/noise.py)
     "teacher_wrong_correction_steps",
     "teacher_missed",
 )
