@@ -17,8 +17,8 @@
 # A command-line value of a swept key replaces its sweep, e.g. `env=plate_slide` runs one task,
 # `teacher.noise={sign_flip:0.1}` one noise level.
 #
-# Each method at its best (e, K) of Figures 5.1 / 5.2 as measured here (configs/experiment/fig5_3.yaml:
-# e = 0.1, K = 15000 for both). HG-DAgger reads neither (its data set keeps every intervention).
+# Each method at its best (e, K) of Figures 5.1 / 5.2 (recipes/best_setting.py's choice on the
+# cells published so far, as in configs/experiment/fig5_3.yaml: e = 0.1, K = 15000 for both). HG-DAgger reads neither (its data set keeps every intervention).
 best:
   bd_coach:
     error_magnitude: 0.1
