@@ -16,6 +16,7 @@ policy_lr: 1.0e-3
 human_model_lr: 1.0e-3
 policy_cells: [256, 128]
 human_model_cells: [512, 512]
+human_model_feedback: continuous  # BD-COACH's batch labels: H(s, a) as it is (Algorithm 4) | rounded to {-1, 0, 1}
 
 seed: 0
 total_steps: 100000000       # the session ends when you quit (or after this many steps)

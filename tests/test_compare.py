@@ -210,3 +210,18 @@ def test_differences_of_groups_one_factor_apart():
     grown = differences(curves, 200, seed=0)
     assert len(grown) == len(alone) + 1 and alone[0] in grown
     assert alone[0]["success_all_evals_low"] < alone[0]["success_all_evals_high"]  # not constant
+
+
+def test_bd_coach_with_rounded_labels_is_a_group_one_factor_from_the_thesis_update(tmp_path):
+    from compare import one_factor_apart
+
+    from torchrl_coach.runs.results import group_of
+
+    for name, feedback in (("cont", "continuous"), ("round", "rounded")):
+        fake_run(tmp_path / name, "bd_coach", [0.0])
+        config = tmp_path / name / "config.yaml"
+        merged = OmegaConf.merge(OmegaConf.load(config), {"human_model_feedback": feedback})
+        OmegaConf.save(merged, config)
+    a, b = group_of(tmp_path / "round"), group_of(tmp_path / "cont")
+    assert a.condition == b.condition.replace("K=15000", "K=15000, rounded H")
+    assert one_factor_apart(a, b) == "with rounded H minus without"

@@ -164,6 +164,13 @@ def test_where_results_are_written_is_not_part_of_a_cell():
         OmegaConf.create(dict(quiet, teacher={**quiet["teacher"], "oracle_action": "raw"}))
     )
     assert _differences(settings[1], raw) == ["teacher.oracle_action: 'clipped' there, 'raw' now"]
+    # nor did they round BD-COACH's batch labels
+    continuous = experiment_settings(
+        OmegaConf.create(dict(before, human_model_feedback="continuous"))
+    )
+    rounded = experiment_settings(OmegaConf.create(dict(before, human_model_feedback="rounded")))
+    assert _differences(settings[1], continuous) == []
+    assert _differences(settings[1], rounded) == ["human_model_feedback: None there, 'rounded' now"]
     changed = dict(other, error_magnitude=1.0)
     assert _differences(
         experiment_settings(OmegaConf.create(base)), experiment_settings(OmegaConf.create(changed))

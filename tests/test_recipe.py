@@ -135,6 +135,7 @@ TRAIN_SETTINGS = [
     ("human_model_lr=abc", "human_model_lr='abc'"),
     ("policy_cells=[0]", "policy_cells=[0]"),
     ("human_model_cells=512", "human_model_cells=512"),
+    ("human_model_feedback=round", "human_model_feedback='round'"),
     ("teacher.alpha=abc", "teacher.alpha='abc'"),
     ("teacher.epsilon=-0.1", "teacher.epsilon=-0.1"),
     ("total_steps=1e5", "total_steps=100000.0"),

@@ -17,7 +17,7 @@ def transition(h):
     return td
 
 
-def make(method, b=3, batch_size=2, fast_path=True):
+def make(method, b=3, batch_size=2, fast_path=True, human_model_feedback="continuous"):
     torch.manual_seed(0)
     policy, human_model = make_policy(5, 3), make_human_model(5, 3)
     updater = CoachUpdater(
@@ -28,6 +28,7 @@ def make(method, b=3, batch_size=2, fast_path=True):
         error_magnitude=0.1,
         buffer_sampling_rate=b,
         fast_path=fast_path,
+        human_model_feedback=human_model_feedback,
     )
     sampled_at = []
     sample = updater._sample  # every mini-batch is drawn here
@@ -160,10 +161,11 @@ def test_state_dict_round_trip():
         c.load_state_dict(a.state_dict())
 
 
-def _run_updates(method, fast_path):
+def _run_updates(method, fast_path, human_model_feedback="continuous"):
     # fast_path=False: every update through the loss modules' forward, buffer.add and
     # buffer.sample, and torch.optim's step
-    updater, _ = make(method, b=3, batch_size=2, fast_path=fast_path)
+    updater, _ = make(method, b=3, batch_size=2, fast_path=fast_path,
+                      human_model_feedback=human_model_feedback)  # fmt: skip
     assert updater.fast_path == FastPath(fast_path, fast_path, fast_path)
     torch.manual_seed(1)
     steps = [transition(h) for h in SEQUENCE * 4]
@@ -172,10 +174,15 @@ def _run_updates(method, fast_path):
     return updater, infos
 
 
-@pytest.mark.parametrize("method", ["d_coach", "bd_coach"])
-def test_hot_path_equals_the_losses_buffer_sample_and_torch_adam_bit_for_bit(method):
-    fast, fast_infos = _run_updates(method, True)
-    slow, slow_infos = _run_updates(method, False)
+@pytest.mark.parametrize(
+    "method, human_model_feedback",
+    [("d_coach", "continuous"), ("bd_coach", "continuous"), ("bd_coach", "rounded")],
+)
+def test_hot_path_equals_the_losses_buffer_sample_and_torch_adam_bit_for_bit(
+    method, human_model_feedback
+):
+    fast, fast_infos = _run_updates(method, True, human_model_feedback)
+    slow, slow_infos = _run_updates(method, False, human_model_feedback)
     assert fast_infos == slow_infos and fast.counts == slow.counts
     assert fast.counts["policy_batch"] > 0
     for a, b in [(fast.policy, slow.policy), (fast.human_model, slow.human_model)]:
@@ -232,3 +239,18 @@ def test_a_buffer_with_a_transform_or_another_sampler_is_used_through_its_own_ca
     for h in SEQUENCE:
         updater.step(transition(h))
     assert updater.counts["policy_batch"] > 0 and len(without_replacement) == 5
+
+
+def test_rounded_human_model_feedback_changes_only_the_policy_batch_labels():
+    """BD-COACH with round(H): the same schedule and human model training, other policy steps."""
+    runs = {f: _run_updates("bd_coach", True, f) for f in ("continuous", "rounded")}
+    (cont, cont_infos), (rounded, rounded_infos) = runs["continuous"], runs["rounded"]
+    assert cont_infos == rounded_infos and cont.counts == rounded.counts
+    # the first policy batch update already differs (its labels do), and from then on the
+    # human model sees other actions: every weight may move, none is required to stay
+    assert any(
+        not torch.equal(v, w)
+        for v, w in zip(cont.policy.state_dict().values(), rounded.policy.state_dict().values())
+    )
+    with pytest.raises(ValueError, match="human_model_feedback.*'continuous', 'rounded'"):
+        make("bd_coach", human_model_feedback="round")

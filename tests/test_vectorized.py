@@ -120,7 +120,7 @@ def test_stacked_mlp_matches_the_modules():
 SEEDS = [3, 4, 5]
 
 
-def updaters(method, b=3, batch_size=5):
+def updaters(method, b=3, batch_size=5, human_model_feedback="continuous"):
     plain = []
     for s in SEEDS:
         torch.manual_seed(s)
@@ -135,6 +135,7 @@ def updaters(method, b=3, batch_size=5):
                 else make_correction_buffer(50, batch_size=batch_size),
                 error_magnitude=0.1,
                 buffer_sampling_rate=b,
+                human_model_feedback=human_model_feedback,
             )
         )
     policies, human_models = [], []
@@ -153,6 +154,7 @@ def updaters(method, b=3, batch_size=5):
         ),
         error_magnitude=0.1,
         buffer_sampling_rate=b,
+        human_model_feedback=human_model_feedback,
     )
     rng = [sampling_generator(s, build).get_state() for s in SEEDS]
     return plain, vec, rng
@@ -208,9 +210,18 @@ def float64():
 WEIGHTS_ATOL = 1e-9
 
 
-@pytest.mark.parametrize("method", ["bd_coach", "d_coach", "coach"])
-def test_each_run_is_the_single_run(method, float64):
-    plain, vec, rng = updaters(method)
+# With human_model_feedback="rounded" the labels round(H) jump where H crosses +-0.5; the two
+# orders give H within about 1e-13 of each other here (the bound above, on outputs of
+# networks whose weights agree to it), so they could round apart only for an H within
+# 1e-13 of +-0.5: for the 4 x 5 labels of each of some 500 batch updates, drawn from a
+# density of order 1, a chance of order 1e-9.
+@pytest.mark.parametrize(
+    "method, human_model_feedback",
+    [("bd_coach", "continuous"), ("bd_coach", "rounded"), ("d_coach", "continuous"),
+     ("coach", "continuous")],
+)  # fmt: skip
+def test_each_run_is_the_single_run(method, human_model_feedback, float64):
+    plain, vec, rng = updaters(method, human_model_feedback=human_model_feedback)
     untouched_checks = 0
     for td in scripted_steps(120):
         before = snapshot(vec)

@@ -55,6 +55,11 @@ def corrective_policy_loss(
     return half_squared_error(predicted_action, target, reduction=reduction, run_dims=run_dims)
 
 
+#: How BD-COACH's batch update reads the human model: ``H(s, a)`` as it is (Algorithm 4,
+#: line 16), or rounded to the teacher's alphabet {-1, 0, 1}.
+HUMAN_MODEL_FEEDBACK = ("continuous", "rounded")
+
+
 def policy_loss_from_human_model(
     predicted_action: torch.Tensor,
     human_model: Callable[[torch.Tensor], torch.Tensor],
@@ -64,16 +69,35 @@ def policy_loss_from_human_model(
     *,
     reduction: Reduction = "mean",
     run_dims: int = 0,
+    rounded: bool = False,
 ) -> torch.Tensor:
     """BD-COACH's batch update of the policy (Algorithm 4, lines 15-17) on tensors.
 
     ``a = pi(s)`` (detached) and ``h = H(s, a)``: ``human_model(a)`` returns the
     human model's feedback for the replayed states at the actions ``a``. It is
     only read, never trained, here. Then :func:`corrective_policy_loss`.
+
+    ``rounded=True`` labels with ``round(H(s, a))`` clamped to ``[-1, 1]`` instead: a
+    dimension the model is unsure of (``|H| < 0.5``) gets no push, one it predicts gets the
+    full ``e``, as a correction from the teacher would. Not the thesis' update (it uses ``H``
+    as it is); an ablation of what the model's hedged predictions do to the policy.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_coach.objectives.corrective import policy_loss_from_human_model
+        >>> predicted = torch.zeros(1, 3)
+        >>> human_model = lambda action: torch.tensor([[0.3, -0.7, 0.5]])
+        >>> policy_loss_from_human_model(predicted, human_model, 1.0, -1.0, 1.0, reduction="none")
+        tensor([[0.0450, 0.2450, 0.1250]])
+        >>> policy_loss_from_human_model(
+        ...     predicted, human_model, 1.0, -1.0, 1.0, reduction="none", rounded=True)
+        tensor([[0.0000, 0.5000, 0.0000]])
     """
     with torch.no_grad():
         action = predicted_action.detach()
         feedback = human_model(action)
+        if rounded:  # half-way values round to even (torch.round): 0.5 -> 0, 1.5 -> 2 -> 1
+            feedback = feedback.round().clamp(-1.0, 1.0)
     return corrective_policy_loss(
         predicted_action,
         action,
@@ -122,6 +146,9 @@ class CorrectivePolicyLoss(CoachLossBase):
         action_low, action_high: bounds of the target. Default to -1 and 1.
         human_model: BD-COACH's human model, to label replayed states. It reads
             the state and the ``action`` key and writes the ``predicted_feedback`` key.
+        round_predicted_feedback: label with ``round(H(s, a))`` in ``{-1, 0, 1}``
+            rather than ``H(s, a)`` (see :func:`policy_loss_from_human_model`).
+            Defaults to ``False``, the thesis' update.
         functional: whether the modules are functionalized (parameters held
             in ``actor_network_params``/``human_model_params``, swappable and
             stackable with ``to_module``/``vmap``, as in TorchRL's losses).
@@ -190,10 +217,12 @@ class CorrectivePolicyLoss(CoachLossBase):
         action_low: torch.Tensor | float = -1.0,
         action_high: torch.Tensor | float = 1.0,
         human_model: TensorDictModule | None = None,
+        round_predicted_feedback: bool = False,
         functional: bool = True,
         reduction: Reduction | None = None,
     ) -> None:
         super().__init__(functional=functional, reduction=reduction)
+        self.round_predicted_feedback = bool(round_predicted_feedback)
         action_dim = None if action_spec is None else action_spec.shape[-1]
         e = _as_vector(settings.error_magnitude(error_magnitude, action_dim=action_dim), "e")
         if action_spec is not None:
@@ -241,6 +270,7 @@ class CorrectivePolicyLoss(CoachLossBase):
                 lambda action: self._human_model_feedback(tensordict, action),
                 *bounds,
                 reduction=self.reduction,
+                rounded=self.round_predicted_feedback,
             )
         else:
             action = tensordict.get(self.tensor_keys.action)

@@ -33,6 +33,7 @@ from torchrl_coach.envs.oracle_action import check_oracle_action
 from torchrl_coach.envs.transforms.teacher import TeacherTransform
 from torchrl_coach.modules.models import make_human_model, make_policy
 from torchrl_coach.modules.stacked import StackedPolicy
+from torchrl_coach.objectives.corrective import HUMAN_MODEL_FEEDBACK
 from torchrl_coach.runs.checkpoint import load_checkpoint, save_checkpoint
 from torchrl_coach.runs.tracking import logger_problems
 from torchrl_coach.teachers.noise import noise_problems, with_noise
@@ -99,6 +100,13 @@ def config_problems(cfg: DictConfig, *, min_eval_interval: int = 1) -> list[str]
         _checked(problems, settings.learning_rate, cfg[name], name)
     for name in ("policy_cells", "human_model_cells"):
         _checked(problems, settings.layer_sizes, cfg[name], name)
+    _checked(
+        problems,
+        settings.choice,
+        cfg.get("human_model_feedback", "continuous"),
+        "human_model_feedback",
+        HUMAN_MODEL_FEEDBACK,
+    )
     _checked(problems, settings.seed, cfg.seed)
     for name in ("total_steps", "eval_episodes", "num_threads", "num_seeds"):
         _checked(problems, settings.integer, cfg.get(name, 1), name, 1)
@@ -260,6 +268,7 @@ def build_run(
         buffer_sampling_rate=int(cfg.buffer_sampling_rate),
         policy_lr=float(cfg.policy_lr),
         human_model_lr=float(cfg.human_model_lr),
+        human_model_feedback=str(cfg.get("human_model_feedback", "continuous")),
     )
     return Run(
         env=env,

@@ -72,6 +72,8 @@ def experiment_settings(cfg: DictConfig) -> dict[str, Any]:
     plain = OmegaConf.to_container(cfg, resolve=True)
     if plain.get("teacher") is not None:  # a cell made before a teacher setting existed
         plain["teacher"] = teacher_as_saved(plain["teacher"])
+    if plain.get("human_model_feedback") == "continuous":  # what cells made before it ran
+        del plain["human_model_feedback"]
     return {k: v for k, v in plain.items() if k not in NOT_THE_EXPERIMENT and k != "hydra"}
 
 

@@ -142,6 +142,7 @@ def build_vectorized_run(cfg: DictConfig) -> VectorizedRun:
         buffer_sampling_rate=int(cfg.buffer_sampling_rate),
         policy_lr=float(cfg.policy_lr),
         human_model_lr=float(cfg.human_model_lr),
+        human_model_feedback=str(cfg.get("human_model_feedback", "continuous")),
     )
     return VectorizedRun(
         seeds=seeds,

@@ -120,6 +120,8 @@ def group_of(run: Run) -> Group:
     elif cfg.method.name == "dagger":  # neither e nor K
         d = cfg.dagger
         condition = f"T={d.steps_per_iteration}, p={d.beta} {d.beta_schedule}"
+    if cfg.method.name == "bd_coach" and cfg.get("human_model_feedback") == "rounded":
+        condition += ", rounded H"  # the ablation of BD-COACH's batch labels
     if not str(cfg.env.name).startswith("kuka"):
         condition += f", {cfg.observation}"
     oracle_action = oracle_action_of(cfg)

@@ -21,6 +21,7 @@ from torchrl.data import RandomSampler, TensorDictReplayBuffer, TensorSpec
 from torchrl_coach import settings
 from torchrl_coach.modules.models import plain_network
 from torchrl_coach.objectives.corrective import (
+    HUMAN_MODEL_FEEDBACK,
     CorrectivePolicyLoss,
     corrective_policy_loss,
     policy_loss_from_human_model,
@@ -92,12 +93,18 @@ def plan_step(
 
 
 def check_update_settings(
-    buffer_sampling_rate: int, policy_lr: float, human_model_lr: float
-) -> None:
-    """Raises ``ValueError`` on a non-positive ``b`` or learning rate."""
+    buffer_sampling_rate: int,
+    policy_lr: float,
+    human_model_lr: float,
+    human_model_feedback: str = "continuous",
+) -> bool:
+    """Raises ``ValueError`` on a non-positive ``b`` or learning rate, or an unknown
+    ``human_model_feedback``; returns whether the human model's labels are rounded."""
     settings.buffer_sampling_rate(buffer_sampling_rate)
     settings.learning_rate(policy_lr, "policy_lr")
     settings.learning_rate(human_model_lr, "human_model_lr")
+    settings.choice(human_model_feedback, "human_model_feedback", HUMAN_MODEL_FEEDBACK)
+    return human_model_feedback == "rounded"
 
 
 def check_feedback_key(feedback_key: NestedKey) -> NestedKey:
@@ -244,6 +251,10 @@ class CoachUpdater:
             ``observation_key`` and ``action_key`` and writing ``predicted_feedback_key``.
         buffer_sampling_rate: ``b``, steps between scheduled batch updates (thesis: 10).
         policy_lr, human_model_lr: Adam learning rates (thesis: 1e-3 both).
+        human_model_feedback: BD-COACH's batch labels from ``H(s, pi(s))`` as it is
+            (``"continuous"``, Algorithm 4, the default) or rounded to ``{-1, 0, 1}``
+            (``"rounded"``, an ablation; see
+            :func:`~torchrl_coach.objectives.corrective.policy_loss_from_human_model`).
         observation_key, action_key: where ``s_t`` and ``a_t`` are in a step.
         feedback_key: ``h_t`` is read at ``("next", feedback_key)`` of a step,
             where :class:`~torchrl_coach.TeacherTransform` with the same
@@ -293,6 +304,7 @@ class CoachUpdater:
         buffer_sampling_rate: int = 10,
         policy_lr: float = 1e-3,
         human_model_lr: float = 1e-3,
+        human_model_feedback: str = "continuous",
         observation_key: NestedKey = "observation",
         action_key: NestedKey = "action",
         feedback_key: NestedKey = "feedback",
@@ -311,7 +323,9 @@ class CoachUpdater:
                     else "needs a corrections buffer."
                 )
             )
-        check_update_settings(buffer_sampling_rate, policy_lr, human_model_lr)
+        self._rounded = check_update_settings(
+            buffer_sampling_rate, policy_lr, human_model_lr, human_model_feedback
+        )
         self.policy = policy
         self.human_model = human_model if self.method == "bd_coach" else None
         self.buffer = buffer
@@ -347,6 +361,7 @@ class CoachUpdater:
                 error_magnitude=error_magnitude,
                 action_spec=action_spec,
                 human_model=self.human_model,
+                round_predicted_feedback=self._rounded,
                 functional=False,
             )
             self.policy_batch_loss.set_keys(
@@ -519,6 +534,7 @@ class CoachUpdater:
                 self._policy_net(obs),
                 lambda action: self._human_model_net(obs, action),
                 *self._bounds,
+                rounded=self._rounded,
             )
         else:  # the states only: the stored a and h are not read
             loss = self.policy_batch_loss(batch.select(self.observation_key))["loss_policy"]

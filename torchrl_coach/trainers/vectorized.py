@@ -78,8 +78,8 @@ class VectorizedCoachUpdater:
         error_magnitude: ``e``, scalar or one value per action dimension.
         action_spec: bounds of the corrected actions (a single run's action spec).
         human_models: one human model per run, required for BD-COACH.
-        buffer_sampling_rate, policy_lr, human_model_lr, observation_key,
-            action_key, feedback_key: as in ``CoachUpdater``.
+        buffer_sampling_rate, policy_lr, human_model_lr, human_model_feedback,
+            observation_key, action_key, feedback_key: as in ``CoachUpdater``.
 
     Examples:
         >>> import torch
@@ -110,6 +110,7 @@ class VectorizedCoachUpdater:
         buffer_sampling_rate: int = 10,
         policy_lr: float = 1e-3,
         human_model_lr: float = 1e-3,
+        human_model_feedback: str = "continuous",
         observation_key: NestedKey = "observation",
         action_key: NestedKey = "action",
         feedback_key: NestedKey = "feedback",
@@ -122,7 +123,9 @@ class VectorizedCoachUpdater:
             raise ValueError(f"{len(human_models)} human models for {self.num_runs} policies.")
         if buffer.num_runs != self.num_runs:
             raise ValueError(f"the buffer holds {buffer.num_runs} runs, not {self.num_runs}.")
-        check_update_settings(buffer_sampling_rate, policy_lr, human_model_lr)
+        self._rounded = check_update_settings(
+            buffer_sampling_rate, policy_lr, human_model_lr, human_model_feedback
+        )
         # The single run's loss validates e and the bounds and holds them as tensors.
         bounds = CorrectivePolicyLoss(
             policies[0], error_magnitude=error_magnitude, action_spec=action_spec, functional=False
@@ -290,7 +293,12 @@ class VectorizedCoachUpdater:
         params = net.params if dense else [p.index_select(0, runs) for p in net.params]
         human_model = partial(net, params, obs)
         with timeit("vec/policy_batch_update"):
-            loss_of = partial(policy_loss_from_human_model, human_model=human_model, **self._bounds)
+            loss_of = partial(
+                policy_loss_from_human_model,
+                human_model=human_model,
+                rounded=self._rounded,
+                **self._bounds,
+            )
             self._optimize("loss_batch_update", runs, [obs], loss_of, dense)
         self.counts["policy_batch"][runs] += 1
 
