@@ -169,10 +169,8 @@ def draw(rows: list[dict], out: Path) -> None:
                 f"{task}, {'/'.join(map(str, steps))} steps",
                 MODELS[model],
                 "mean success over all evals (%)",
+                legend_below=True,
             )
-            # below the axes: the methods' curves cross the whole panel, so any legend
-            # placed inside it hides some point
-            ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=2)
     save_figure(fig, out)
 
 
