@@ -17,7 +17,11 @@ script times, side by side in one run, for ``N`` stacked runs on one core:
   models (the labelling forward, the policy's forward, backward and Adam);
 * ``single``: the single update of the policies on one correction;
 * ``D-COACH batch``: D-COACH's batch update (the policies regressed onto the
-  stored ``clip(a + e h)`` of a mini-batch).
+  stored ``clip(a + e h)`` of a mini-batch);
+* with ``--chunk C``, also ``human model in stacks of C``: the same human-model update
+  of the ``N`` runs made as ``N / C`` stacked updates of ``C`` runs each, whose
+  weights and gradients are a smaller working set for the caches (a route measured
+  and dropped: no gain at ``N = 20``, ``C = 4`` or ``5`` on this project's machine).
 
 A step where every run is corrected and makes a batch update (about 85 % of the
 first 3000 steps with the thesis' teacher) costs ``human model + policy +
@@ -72,6 +76,9 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--calls", type=int, default=200, help="update calls per repetition")
     parser.add_argument("--env-steps", type=int, default=300, help="bare steps per repetition")
+    parser.add_argument(
+        "--chunk", type=int, default=0, help="also the human model in stacks of this many runs"
+    )
     args = parser.parse_args()
     warnings.filterwarnings("ignore")
     torch.set_num_threads(1)
@@ -80,9 +87,8 @@ def main() -> None:
     # the thesis' Meta-World observation (metaworld.observation_from_state) and action
     obs_dim, act_dim = (6 if cfg.observation == "relative" else 9), 4
     hm_cells, pol_cells = list(cfg.human_model_cells), list(cfg.policy_cells)
-    human_models = StackedMLP(
-        [make_human_model(obs_dim, act_dim, num_cells=hm_cells) for _ in range(n)]
-    )
+    hm_modules = [make_human_model(obs_dim, act_dim, num_cells=hm_cells) for _ in range(n)]
+    human_models = StackedMLP(hm_modules)
     policies = StackedMLP([make_policy(obs_dim, act_dim, num_cells=pol_cells) for _ in range(n)])
     hm_adam = MaskedAdam(human_models.params, lr=1e-3)
     pol_adam = MaskedAdam(policies.params, lr=1e-3)
@@ -98,6 +104,22 @@ def main() -> None:
         loss = human_model_loss(human_models(leaves, obs, action), feedback, run_dims=1)
         grads = torch.autograd.grad(loss.sum(), leaves)
         hm_adam.step(runs, grads, stacked=True)
+
+    if args.chunk and n % args.chunk:
+        parser.error(f"--chunk {args.chunk} does not divide --seeds {n}")
+    stacks = [
+        (StackedMLP(hm_modules[i : i + args.chunk]), slice(i, i + args.chunk))
+        for i in range(0, n if args.chunk else 0, args.chunk or 1)
+    ]
+    stack_adams = [MaskedAdam(net.params, lr=1e-3) for net, _ in stacks]
+
+    def human_model_update_in_stacks() -> None:
+        for (net, rows), adam in zip(stacks, stack_adams):
+            leaves = net.leaves(None)
+            out = net(leaves, obs[rows], action[rows])
+            loss = human_model_loss(out, feedback[rows], run_dims=1)
+            grads = torch.autograd.grad(loss.sum(), leaves)
+            adam.step(torch.arange(net.num_runs), grads, stacked=True)
 
     def adam_only() -> None:
         hm_adam.step(runs, hm_grads, stacked=True)
@@ -138,6 +160,7 @@ def main() -> None:
     table: dict[str, list[float]] = {
         k: [] for k in ("bare", "human model", "of which Adam", "policy", "single", "D-COACH batch")
     }
+    stacked_name = f"human model in stacks of {args.chunk}"
     for rep in range(args.repeats):
         table["bare"].append(bare(cfg, args.env_steps) / args.env_steps)
         table["human model"].append(per_call(human_model_update, args.calls))
@@ -145,6 +168,10 @@ def main() -> None:
         table["policy"].append(per_call(policy_update, args.calls))
         table["single"].append(per_call(single_update, args.calls))
         table["D-COACH batch"].append(per_call(d_coach_batch_update, args.calls))
+        if args.chunk:
+            table.setdefault(stacked_name, []).append(
+                per_call(human_model_update_in_stacks, args.calls)
+            )
         line = "  ".join(f"{k} {v[-1] * 1e3:6.2f} ms" for k, v in table.items())
         print(f"rep {rep + 1}: {line}  | load avg {load()}", flush=True)
 
@@ -167,6 +194,12 @@ def main() -> None:
             f"{statistics.median(ratios):.2f} [{min(ratios):.2f}-{max(ratios):.2f}] x the bare "
             f"step; overlapped floor on {cores} cores {statistics.median(floors):.2f} "
             f"[{min(floors):.2f}-{max(floors):.2f}] x the bare step"
+        )
+    if args.chunk:
+        ratios = [c / w for c, w in zip(table[stacked_name], table["human model"])]
+        print(
+            f"{stacked_name} / all {n} in one stack: {statistics.median(ratios):.2f} "
+            f"[{min(ratios):.2f}-{max(ratios):.2f}]"
         )
     hm_matmul = med("human model") - med("of which Adam")
     print(
