@@ -144,3 +144,18 @@ def test_recipe_marks_a_partial_grid_and_refuses_it_when_asked(tmp_path, monkeyp
     assert status == 2 and "27 of the 30 cells" in err
     status, _, err = best_setting(monkeypatch, capsys, str(tmp_path / "nothing"))
     assert status == 2 and "not a folder" in err
+
+
+def test_a_partial_grid_compares_candidates_on_the_tasks_they_share(tmp_path):
+    # e = 0.1 beats e = 0.01 on both tasks they share; e = 0.01 lacks the hard task, where
+    # e = 0.1 scores low. The mean over its own tasks would put e = 0.01 first (0.9 > 0.7).
+    for task, (good, hard) in zip(TASKS, ((0.95, 0.9), (0.2, None), (0.95, 0.9))):
+        publish(tmp_path, task, "bd_coach", 0.1, 15000, [[good]] * 2)
+        if hard is not None:
+            publish(tmp_path, task, "bd_coach", 0.01, 15000, [[hard]] * 2)
+    (bd,) = choose(read_cells([tmp_path]), methods=("bd_coach",))
+    by_setting = {(c.error_magnitude, c.buffer_size): c for c in bd.ranked}
+    assert by_setting[(0.01, 15000)].score > by_setting[(0.1, 15000)].score
+    assert (bd.best.error_magnitude, bd.best.buffer_size) == (0.1, 15000)
+    assert not bd.complete
+    assert [c.error_magnitude for c in bd.ranked if c.success] == [0.1, 0.01]

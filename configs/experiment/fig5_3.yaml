@@ -9,9 +9,10 @@
 # The best (e, K) per method: recipes/best_setting.py chooses it from the published cells of
 # Figures 5.1 and 5.2 (the thesis' rule, section 4.1.1: one combination per method; scored
 # by the mean success over all evaluations, averaged over seeds and tasks) and prints the
-# best.<method>.* overrides to run with. The values below are its choice on the cells
-# published so far (docs/results.md, "Figure 5.3"), and were the choice of the clipped-oracle
-# ablation too. error_magnitude / buffer_size follow the job's method through the
+# best.<method>.* overrides to run with. The values below are the thesis' middle values, the
+# clipped-oracle ablation's choice; on the cells published so far (docs/results.md, "Figure
+# 5.3") the rule chooses them for BD-COACH and, for D-COACH, ties them with K = 3000 (which it
+# prefers for fewer corrections). Run with the printed overrides once both figures are complete. error_magnitude / buffer_size follow the job's method through the
 # interpolations below; setting them on the command line overrides both.
 best:
   bd_coach:

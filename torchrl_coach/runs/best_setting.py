@@ -10,7 +10,11 @@ The thesis does not write how "best" was scored; its figures plot success agains
 so here a cell's score is each seed's mean success over all its evaluations (the area under
 its curve), averaged over the seeds and then over the three tasks, each task weighing the
 same. The combination with the highest score is chosen; an exact tie goes to the one with
-fewer corrections at the end. How far the choice stands above the others is given as a
+fewer corrections at the end. While some cells are missing, candidates are compared pairwise
+on the tasks both have (a candidate ranks by how many others it beats there), since a mean over
+fewer tasks is not comparable with one over more: leaving out the hardest task would otherwise
+lift a candidate above one that beats it everywhere they meet. With every cell there this is the
+plain ranking by score. How far the choice stands above the others is given as a
 difference with a 95 % bootstrap interval (each task's seeds of each cell resampled on their
 own), so a choice within the seeds' spread is seen as one.
 """
@@ -58,6 +62,23 @@ class Candidate:
         means = [sum(v) / len(v) for v in self.corrections.values()]
         return sum(means) / len(means) if means else math.nan
 
+    def on(self, tasks: list[str]) -> tuple[float, float]:
+        """The score and the final corrections over ``tasks`` alone (all of them present)."""
+        success = [sum(self.success[t]) / len(self.success[t]) for t in tasks]
+        corrections = [sum(self.corrections[t]) / len(self.corrections[t]) for t in tasks]
+        return sum(success) / len(tasks), sum(corrections) / len(tasks)
+
+    def beats(self, other: Candidate) -> bool:
+        """Higher score on the tasks both have (a tie: fewer corrections there); with no task
+        in common, on the tasks each has."""
+        tasks = [t for t in TASKS if t in self.success and t in other.success]
+        mine, theirs = (
+            (c.on(tasks) for c in (self, other))
+            if tasks
+            else ((c.score, c.final_corrections) for c in (self, other))
+        )
+        return mine[0] > theirs[0] or (mine[0] == theirs[0] and mine[1] < theirs[1])
+
 
 @dataclass
 class Choice:
@@ -104,8 +125,10 @@ def read_cells(
 def choose(cells: dict[Group, list[SeedCurve]], methods: tuple[str, ...] = METHODS) -> list[Choice]:
     """Each method's candidates ranked by :attr:`Candidate.score`, best first.
 
-    A candidate with no cell at all ranks last; one missing some tasks is scored on the
-    tasks it has (the :class:`Choice` is then not :attr:`~Choice.complete`).
+    A candidate with no cell at all ranks last. One missing some tasks is scored on the tasks
+    it has and ranked by how many of the other candidates it :meth:`~Candidate.beats` on the
+    tasks they share (the :class:`Choice` is then not :attr:`~Choice.complete`); with every
+    cell there, that is the ranking by score, a tie going to fewer corrections.
     """
     choices = []
     for method in methods:
@@ -119,10 +142,13 @@ def choose(cells: dict[Group, list[SeedCurve]], methods: tuple[str, ...] = METHO
                 continue  # not a cell of Figures 5.1 / 5.2
             candidate.success[group.task] = [sum(p[2] for p in c) / len(c) for c in seeds]
             candidate.corrections[group.task] = [c[-1][1] for c in seeds]
+        scored = [c for c in candidates.values() if not math.isnan(c.score)]
+        wins = {id(c): sum(c.beats(o) for o in scored if o is not c) for c in scored}
         ranked = sorted(
             candidates.values(),
             key=lambda c: (
                 math.isnan(c.score),
+                -wins.get(id(c), 0),
                 -c.score if not math.isnan(c.score) else 0.0,
                 c.final_corrections,
             ),
