@@ -342,7 +342,19 @@ def draw(steps_rows: list[dict], effort_rows: list[dict], out: Path, ylabel: str
                 ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
                 ax.xaxis.set_minor_formatter(NullFormatter())
             finish_panel(ax, task, xlabel, ylabel)
-    save_figure(fig, out)
+    # One legend for the figure, under the panels: colours (conditions) and line styles
+    # (methods) mean the same in every panel, and inside the axes a legend of many cells
+    # hides some of their curves.
+    legend: dict[str, object] = {}
+    for ax in axes.flat:
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            legend.setdefault(label, handle)
+        if ax.get_legend() is not None:
+            ax.get_legend().remove()
+    rows = math.ceil(len(legend) / 2)
+    fig.set_size_inches(fig.get_size_inches()[0], 7 + 0.2 * rows)
+    fig.legend(legend.values(), legend.keys(), loc="lower center", ncol=2, fontsize=8)
+    save_figure(fig, out, rect=(0, 0.2 * rows / (7 + 0.2 * rows) + 0.01, 1, 1))
 
 
 def markdown(rows: list[dict], threshold: float) -> str:

@@ -156,9 +156,10 @@ def finish_panel(ax, task: str, xlabel: str, ylabel: str, legend_below: bool = F
         ax.legend(fontsize=7)
 
 
-def save_figure(fig, path: Path) -> None:
-    """``<path>.png`` and ``<path>.pdf``."""
-    fig.tight_layout()
+def save_figure(fig, path: Path, rect: tuple[float, float, float, float] | None = None) -> None:
+    """``<path>.png`` and ``<path>.pdf``; ``rect``: the part of the figure the panels fill
+    (the rest is left to a figure legend)."""
+    fig.tight_layout(rect=rect)
     for suffix in (".png", ".pdf"):
         fig.savefig(path.with_name(path.name + suffix), dpi=130)
     plt.close(fig)
