@@ -21,7 +21,7 @@ script times, side by side in one run, for ``N`` stacked runs on one core:
 * with ``--chunk C``, also ``human model in stacks of C``: the same human-model update
   of the ``N`` runs made as ``N / C`` stacked updates of ``C`` runs each, whose
   weights and gradients are a smaller working set for the caches (a route measured
-  and dropped: no gain at ``N = 20``, ``C = 4`` or ``5`` on this project's machine).
+  and dropped: 1.19x slower at ``N = 20``, ``C = 4`` on this project's machine).
 
 A step where every run is corrected and makes a batch update (about 85 % of the
 first 3000 steps with the thesis' teacher) costs ``human model + policy +
@@ -107,10 +107,14 @@ def main() -> None:
 
     if args.chunk and n % args.chunk:
         parser.error(f"--chunk {args.chunk} does not divide --seeds {n}")
-    stacks = [
-        (StackedMLP(hm_modules[i : i + args.chunk]), slice(i, i + args.chunk))
-        for i in range(0, n if args.chunk else 0, args.chunk or 1)
-    ]
+    stacks = (
+        [
+            (StackedMLP(hm_modules[i : i + args.chunk]), slice(i, i + args.chunk))
+            for i in range(0, n, args.chunk)
+        ]
+        if args.chunk
+        else []
+    )
     stack_adams = [MaskedAdam(net.params, lr=1e-3) for net, _ in stacks]
 
     def human_model_update_in_stacks() -> None:

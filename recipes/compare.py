@@ -351,10 +351,11 @@ def draw(steps_rows: list[dict], effort_rows: list[dict], out: Path, ylabel: str
             legend.setdefault(label, handle)
         if ax.get_legend() is not None:
             ax.get_legend().remove()
-    rows = math.ceil(len(legend) / 2)
-    fig.set_size_inches(fig.get_size_inches()[0], 7 + 0.2 * rows)
+    width, height = fig.get_size_inches()
+    below = 0.2 * math.ceil(len(legend) / 2)  # inches: one line per two entries
+    fig.set_size_inches(width, height + below)
     fig.legend(legend.values(), legend.keys(), loc="lower center", ncol=2, fontsize=8)
-    save_figure(fig, out, rect=(0, 0.2 * rows / (7 + 0.2 * rows) + 0.01, 1, 1))
+    save_figure(fig, out, rect=(0, below / (height + below) + 0.01, 1, 1))
 
 
 def markdown(rows: list[dict], threshold: float) -> str:

@@ -54,13 +54,11 @@ class Candidate:
     @property
     def score(self) -> float:
         """The mean over the tasks present of the mean over their seeds (nan with none)."""
-        means = [sum(v) / len(v) for v in self.success.values()]
-        return sum(means) / len(means) if means else math.nan
+        return self.on(list(self.success))[0] if self.success else math.nan
 
     @property
     def final_corrections(self) -> float:
-        means = [sum(v) / len(v) for v in self.corrections.values()]
-        return sum(means) / len(means) if means else math.nan
+        return self.on(list(self.success))[1] if self.success else math.nan
 
     def on(self, tasks: list[str]) -> tuple[float, float]:
         """The score and the final corrections over ``tasks`` alone (all of them present)."""
