@@ -17,6 +17,9 @@ difference exceeds epsilon, with the run's ``teacher.oracle_action``). It prints
 * ``wrong sign``: the share of those pairs with ``H * h < 0``;
 * ``|H| where h = 0``: the mean push where the teacher would leave the dimension alone.
 
+``H`` is the label the run's batch update used: for a run with
+``human_model_feedback=rounded``, ``round(H)`` (the output says ``round(H)`` then).
+
 A run without a human model (D-COACH) gets the first number only: how far its policy is from
 the teacher's where it goes. Where the folder holds a many-seeds run state (``checkpoint.pt``),
 ``h = 0 stored`` is the share of zero entries of ``h`` in its seeds' final corrections buffers:
@@ -35,6 +38,7 @@ from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from torchrl_coach.envs import make_oracle
+from torchrl_coach.objectives.corrective import rounded_feedback
 from torchrl_coach.runs.checkpoint import load_checkpoint
 from torchrl_coach.runs.experiment import load_policy, make_base_env
 from torchrl_coach.runs.results import find_runs, run_config, seed_of
@@ -46,6 +50,7 @@ def episode_pairs(run: Path, episodes: int) -> tuple[torch.Tensor, ...]:
     policy (``H`` is NaN without a human model)."""
     policy, human_model, _ = load_policy(run)
     cfg = run_config(run)
+    rounded = cfg.get("human_model_feedback", "continuous") == "rounded"
     seed = seed_of(run)
     env = make_base_env(cfg, seed=10_000 + seed)
     # the oracle's signs at P_h = 1, without the run's teacher noise, also for a person-like run
@@ -64,11 +69,11 @@ def episode_pairs(run: Path, episodes: int) -> tuple[torch.Tensor, ...]:
                 td = policy(td)
                 given.append(teacher(td))
                 expert.append(teacher.oracle.action(td))
-                predicted.append(
-                    torch.full_like(given[-1], torch.nan)
-                    if human_model is None
-                    else human_model(td.clone())["predicted_feedback"]
-                )
+                if human_model is None:
+                    predicted.append(torch.full_like(given[-1], torch.nan))
+                else:
+                    H = human_model(td.clone())["predicted_feedback"]
+                    predicted.append(rounded_feedback(H) if rounded else H)
                 td = env.step(td)
                 if bool(td["next", "done"].any()):
                     break
@@ -111,9 +116,10 @@ def main() -> None:
             f"(saturated {(expert.abs() > 1).float().mean():.2f})"
         )
         if not H.isnan().any():
+            name = "round(H)" if cfg.get("human_model_feedback") == "rounded" else "H"
             text += (
-                f", H . h {along.mean():.2f}, wrong sign {(along < 0).float().mean():.2f}, "
-                f"|H| where h = 0 {H[~corrected].abs().mean():.2f}"
+                f", {name} . h {along.mean():.2f}, wrong sign {(along < 0).float().mean():.2f}, "
+                f"|{name}| where h = 0 {H[~corrected].abs().mean():.2f}"
             )
         zeros = stored_zero_share(folder)
         if zeros is not None:

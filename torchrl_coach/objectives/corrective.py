@@ -60,6 +60,14 @@ def corrective_policy_loss(
 HUMAN_MODEL_FEEDBACK = ("continuous", "rounded")
 
 
+def rounded_feedback(feedback: torch.Tensor) -> torch.Tensor:
+    """``H`` rounded to the teacher's alphabet {-1, 0, 1} (``human_model_feedback=rounded``).
+
+    Half-way values round to even (``torch.round``): 0.5 -> 0, 1.5 -> 2 -> 1.
+    """
+    return feedback.round().clamp(-1.0, 1.0)
+
+
 def policy_loss_from_human_model(
     predicted_action: torch.Tensor,
     human_model: Callable[[torch.Tensor], torch.Tensor],
@@ -96,8 +104,8 @@ def policy_loss_from_human_model(
     with torch.no_grad():
         action = predicted_action.detach()
         feedback = human_model(action)
-        if rounded:  # half-way values round to even (torch.round): 0.5 -> 0, 1.5 -> 2 -> 1
-            feedback = feedback.round().clamp(-1.0, 1.0)
+        if rounded:
+            feedback = rounded_feedback(feedback)
     return corrective_policy_loss(
         predicted_action,
         action,
