@@ -225,3 +225,17 @@ def test_bd_coach_with_rounded_labels_is_a_group_one_factor_from_the_thesis_upda
     a, b = group_of(tmp_path / "round"), group_of(tmp_path / "cont")
     assert a.condition == b.condition.replace("K=15000", "K=15000, rounded H")
     assert one_factor_apart(a, b) == "with rounded H minus without"
+
+
+def test_hg_dagger_runs_are_not_labelled_with_settings_they_do_not_use(tmp_path):
+    from compare import one_factor_apart
+
+    from torchrl_coach.runs.results import group_of
+
+    for method in ("hg_dagger", "d_coach"):
+        fake_run(tmp_path / method, method, [0.0])
+    hg, d = group_of(tmp_path / "hg_dagger"), group_of(tmp_path / "d_coach")
+    # HG-DAgger reads neither e nor K (its data set keeps every intervention)
+    assert hg.condition == d.condition.replace("e=0.1, K=15000, ", "")
+    assert "e=" not in hg.condition and "K=" not in hg.condition
+    assert one_factor_apart(hg, d) == "HG-DAgger minus D-COACH"

@@ -114,33 +114,36 @@ def run_config(run: Run) -> DictConfig:
 
 def group_of(run: Run) -> Group:
     cfg = run_config(run)
-    condition = f"e={cfg.error_magnitude}, K={cfg.buffer_size}"
+    parts = [f"e={cfg.error_magnitude}", f"K={cfg.buffer_size}"]
     if cfg.method.name == "coach":  # no buffer
-        condition = f"e={cfg.error_magnitude}"
+        parts = [f"e={cfg.error_magnitude}"]
     elif cfg.method.name == "dagger":  # neither e nor K
         d = cfg.dagger
-        condition = f"T={d.steps_per_iteration}, p={d.beta} {d.beta_schedule}"
+        parts = [f"T={d.steps_per_iteration}", f"p={d.beta} {d.beta_schedule}"]
+    elif cfg.method.name == "hg_dagger":  # neither: its data set keeps every intervention
+        parts = []
     if cfg.method.name == "bd_coach" and cfg.get("human_model_feedback") == "rounded":
-        condition += ", rounded H"  # the ablation of BD-COACH's batch labels
+        parts.append("rounded H")  # the ablation of BD-COACH's batch labels
     if not str(cfg.env.name).startswith("kuka"):
-        condition += f", {cfg.observation}"
+        parts.append(str(cfg.observation))
     oracle_action = oracle_action_of(cfg)
     teacher = cfg.get("teacher") or {}
     if oracle_action is not None:  # runs of different teachers never share a curve
-        condition += f", {oracle_action} oracle"
+        parts.append(f"{oracle_action} oracle")
         rate = (teacher.get("alpha", THESIS_ALPHA), teacher.get("tau", THESIS_TAU))
         if rate != (THESIS_ALPHA, THESIS_TAU):
-            condition += f", alpha {teacher.alpha} tau {teacher.tau}"  # not the thesis' P_h
+            parts.append(f"alpha {teacher.alpha} tau {teacher.tau}")  # not the thesis' P_h
         if float(teacher.get("epsilon", DEFAULT_EPSILON)) != DEFAULT_EPSILON:
-            condition += f", epsilon {teacher.epsilon}"
+            parts.append(f"epsilon {teacher.epsilon}")
     elif teacher.get("kind") == "person":
         # its rate of noticing (P_h) sets how many corrections a training gets
-        condition += f", person-like teacher, alpha {teacher.alpha}"
+        parts.append(f"person-like teacher, alpha {teacher.alpha}")
     if not (cfg.env.get("env_kwargs") or {}).get("observation_velocity", True):
-        condition += ", no velocities"
+        parts.append("no velocities")
     noise = noise_of(cfg)
     if noise:  # nor do runs of a noisy and a perfect teacher
-        condition += f", noise {noise}"
+        parts.append(f"noise {noise}")
+    condition = ", ".join(parts)
     return Group(str(cfg.env.name), str(cfg.method.name), condition)
 
 
