@@ -321,7 +321,7 @@ def draw(steps_rows: list[dict], effort_rows: list[dict], out: Path, ylabel: str
                 (line,) = ax.plot(
                     xs,
                     [100 * p["mean"] for p in pts],
-                    STYLE.get(method, "--"),
+                    linestyle=STYLE.get(method, "--"),  # a dash tuple is no format string
                     color=colour[condition],
                     label=f"{LABEL.get(method, method)} ({condition}; {seeds} seeds)",
                 )

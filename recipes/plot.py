@@ -129,7 +129,11 @@ def draw(curves, ylabel: str, xlabel: str, scale: float, path: Path, smooth: int
             n = max(p[3] for p in points)
             label = f"{LABEL.get(group.method, group.method)} ({group.condition}; {n} seeds)"
             (line,) = ax.plot(
-                xs, mean, STYLE.get(group.method, "--"), color=colour[group.condition], label=label
+                xs,
+                mean,
+                linestyle=STYLE.get(group.method, "--"),
+                color=colour[group.condition],
+                label=label,
             )
             # rates: the band stays within [0, 100] %
             lo = [max(0.0, m - s) for m, s in zip(mean, std)]

@@ -227,7 +227,7 @@ def test_bd_coach_with_rounded_labels_is_a_group_one_factor_from_the_thesis_upda
     assert one_factor_apart(a, b) == "with rounded H minus without"
 
 
-def test_hg_dagger_runs_are_not_labelled_with_settings_they_do_not_use(tmp_path):
+def test_hg_dagger_runs_carry_no_e_or_k_and_are_drawn(tmp_path):
     from compare import one_factor_apart
 
     from torchrl_coach.runs.results import group_of
@@ -239,3 +239,21 @@ def test_hg_dagger_runs_are_not_labelled_with_settings_they_do_not_use(tmp_path)
     assert hg.condition == d.condition.replace("e=0.1, K=15000, ", "")
     assert "e=" not in hg.condition and "K=" not in hg.condition
     assert one_factor_apart(hg, d) == "HG-DAgger minus D-COACH"
+    # and both figures draw them, HG-DAgger's dash pattern included
+    proc = compare(str(tmp_path), "--out", str(tmp_path / "fig" / "x"), "--resamples", "50")
+    assert proc.returncode == 0, proc.stderr
+    plot = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "recipes" / "plot.py"),
+            str(tmp_path),
+            "--out",
+            str(tmp_path / "p"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert plot.returncode == 0, plot.stderr
+    assert (tmp_path / "fig" / "x.png").stat().st_size > 1000
+    assert (tmp_path / "p_success.png").stat().st_size > 1000
