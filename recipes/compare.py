@@ -352,9 +352,10 @@ def draw(steps_rows: list[dict], effort_rows: list[dict], out: Path, ylabel: str
         if ax.get_legend() is not None:
             ax.get_legend().remove()
     width, height = fig.get_size_inches()
-    below = 0.2 * math.ceil(len(legend) / 2)  # inches: one line per two entries
+    columns = 2 if len(tasks) > 1 else 1  # two entries side by side need two panels' width
+    below = 0.2 * math.ceil(len(legend) / columns)  # inches: one line per row of entries
     fig.set_size_inches(width, height + below)
-    fig.legend(legend.values(), legend.keys(), loc="lower center", ncol=2, fontsize=8)
+    fig.legend(legend.values(), legend.keys(), loc="lower center", ncol=columns, fontsize=8)
     save_figure(fig, out, rect=(0, below / (height + below) + 0.01, 1, 1))
 
 
