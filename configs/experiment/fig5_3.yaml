@@ -11,10 +11,10 @@
 # by the mean success over all evaluations, averaged over seeds and tasks) and prints the
 # best.<method>.* overrides to run with. The values below are the thesis' middle values, the
 # clipped-oracle ablation's choice; on the cells published so far (docs/results.md, "Figure
-# 5.3") the rule chooses them for BD-COACH and, for D-COACH, ties them with K = 3000 (which it
-# prefers for fewer corrections). Run with the printed overrides once both figures are
-# complete. error_magnitude / buffer_size follow the job's method through the interpolations
-# below; setting them on the command line overrides both.
+# 5.3") the rule chooses them for both methods (for D-COACH, K = 3000 comes second, -0.002
+# over all evaluations). Run with the printed overrides once both figures are complete.
+# error_magnitude / buffer_size follow the job's method through the interpolations below;
+# setting them on the command line overrides both.
 best:
   bd_coach:
     error_magnitude: 0.1
