@@ -45,12 +45,17 @@ from torchrl_coach.runs.results import find_runs, run_config, seed_of
 from torchrl_coach.teachers.simulated import SimulatedTeacher
 
 
+def rounded_labels(cfg) -> bool:
+    """Whether the run's batch update labelled with ``round(H)``."""
+    return cfg.get("human_model_feedback", "continuous") == "rounded"
+
+
 def episode_pairs(run: Path, episodes: int) -> tuple[torch.Tensor, ...]:
     """``(H, h, oracle's action)`` at every step of ``episodes`` episodes of the run's final
     policy (``H`` is NaN without a human model)."""
     policy, human_model, _ = load_policy(run)
     cfg = run_config(run)
-    rounded = cfg.get("human_model_feedback", "continuous") == "rounded"
+    rounded = rounded_labels(cfg)
     seed = seed_of(run)
     env = make_base_env(cfg, seed=10_000 + seed)
     # the oracle's signs at P_h = 1, without the run's teacher noise, also for a person-like run
@@ -116,7 +121,7 @@ def main() -> None:
             f"(saturated {(expert.abs() > 1).float().mean():.2f})"
         )
         if not H.isnan().any():
-            name = "round(H)" if cfg.get("human_model_feedback") == "rounded" else "H"
+            name = "round(H)" if rounded_labels(cfg) else "H"
             text += (
                 f", {name} . h {along.mean():.2f}, wrong sign {(along < 0).float().mean():.2f}, "
                 f"|{name}| where h = 0 {H[~corrected].abs().mean():.2f}"

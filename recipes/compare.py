@@ -341,7 +341,7 @@ def draw(steps_rows: list[dict], effort_rows: list[dict], out: Path, ylabel: str
                 )
                 ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
                 ax.xaxis.set_minor_formatter(NullFormatter())
-            finish_panel(ax, task, xlabel, ylabel)
+            finish_panel(ax, task, xlabel, ylabel, legend="none")
     # One legend for the figure, under the panels: colours (conditions) and line styles
     # (methods) mean the same in every panel, and inside the axes a legend of many cells
     # hides some of their curves.
@@ -349,8 +349,6 @@ def draw(steps_rows: list[dict], effort_rows: list[dict], out: Path, ylabel: str
     for ax in axes.flat:
         for handle, label in zip(*ax.get_legend_handles_labels()):
             legend.setdefault(label, handle)
-        if ax.get_legend() is not None:
-            ax.get_legend().remove()
     width, height = fig.get_size_inches()
     columns = 2 if len(tasks) > 1 else 1  # two entries side by side need two panels' width
     below = 0.2 * math.ceil(len(legend) / columns)  # inches: one line per row of entries

@@ -143,20 +143,21 @@ def draw(curves, ylabel: str, xlabel: str, scale: float, path: Path, smooth: int
     save_figure(fig, path)
 
 
-def finish_panel(ax, task: str, xlabel: str, ylabel: str, legend_below: bool = False) -> None:
+def finish_panel(ax, task: str, xlabel: str, ylabel: str, legend: str = "inside") -> None:
     """Title, axes, grid and legend of one task's panel (percent scale).
 
-    ``legend_below`` puts the legend under the axes, for panels whose curves cross the
-    whole plot, where any place inside it hides some point.
+    ``legend``: ``"inside"`` the axes; ``"below"`` them, for panels whose curves cross the
+    whole plot, where any place inside it hides some point; ``"none"`` where the caller draws
+    one legend for the whole figure.
     """
     ax.set_title(task)
     ax.set_ylim(-3, 103)  # every figure plots percentages: one scale for every panel
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.grid(alpha=0.3)
-    if legend_below:
+    if legend == "below":
         ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=2)
-    else:
+    elif legend == "inside":
         ax.legend(fontsize=7)
 
 

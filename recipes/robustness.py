@@ -169,7 +169,7 @@ def draw(rows: list[dict], out: Path) -> None:
                 f"{task}, {'/'.join(map(str, steps))} steps",
                 MODELS[model],
                 "mean success over all evals (%)",
-                legend_below=True,
+                legend="below",
             )
     save_figure(fig, out)
 
