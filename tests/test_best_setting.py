@@ -98,6 +98,19 @@ def test_a_tie_goes_to_fewer_corrections_and_other_teachers_are_left_out(tmp_pat
     assert [c.error_magnitude for c in bd.ranked if c.success] == [1.0, 0.1]
 
 
+def test_a_tie_survives_the_order_of_the_sums(tmp_path):
+    # The same success rates in another seed order: their float means differ in the last bit
+    # (0.1 + 0.2 + 0.3 != 0.3 + 0.2 + 0.1), which must not decide against fewer corrections.
+    assert sum([0.1, 0.2, 0.3]) != sum([0.3, 0.2, 0.1])
+    for task in TASKS:
+        publish(tmp_path, task, "d_coach", 0.1, 15000, [[0.1], [0.2], [0.3]], corrections=30000)
+        publish(tmp_path, task, "d_coach", 0.1, 3000, [[0.3], [0.2], [0.1]], corrections=29000)
+    (d,) = choose(read_cells([tmp_path]), methods=("d_coach",))
+    large, small = (next(c for c in d.ranked if c.buffer_size == k) for k in (15000, 3000))
+    assert large.score != small.score  # the rounding the tie has to see through
+    assert (d.best.buffer_size, d.best.final_corrections) == (3000, 29000.0)
+
+
 def test_score_difference_interval(tmp_path):
     for task in TASKS:
         publish(tmp_path, task, "d_coach", 0.1, 15000, [[1.0], [0.5]])

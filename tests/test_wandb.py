@@ -238,7 +238,7 @@ def compose_train(*overrides: str):
 def test_experiment_config_sets_project_group_and_tags():
     cfg = compose_train("+experiment=fig5_3", "logger=wandb", "method=d_coach")
     assert cfg.logger.project == "torchrl_coach_thesis"
-    assert cfg.logger.group == "fig5_3/plate-slide/d_coach/e0.1_K15000_relative"
+    assert cfg.logger.group == "fig5_3/plate-slide/d_coach/e0.1_K30000_relative"
     assert list(cfg.logger.tags) == ["fig5_3"]
     cfg = compose_train("+experiment=fig5_1", "logger=wandb", "logger.project=mine")
     assert cfg.logger.project == "mine" and list(cfg.logger.tags) == ["fig5_1"]

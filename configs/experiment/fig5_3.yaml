@@ -9,10 +9,11 @@
 # The best (e, K) per method: recipes/best_setting.py chooses it from the published cells of
 # Figures 5.1 and 5.2 (the thesis' rule, section 4.1.1: one combination per method; scored
 # by the mean success over all evaluations, averaged over seeds and tasks) and prints the
-# best.<method>.* overrides to run with. The values below are the thesis' middle values, the
-# clipped-oracle ablation's choice; on the cells published so far (docs/results.md, "Figure
-# 5.3") the rule chooses them for both methods (for D-COACH, K = 3000 comes second, -0.002
-# over all evaluations). Run with the printed overrides once both figures are complete.
+# best.<method>.* overrides to run with. D-COACH's five candidates are all published, and the
+# rule chooses e = 0.1, K = 30000 (one evaluation episode of 9000 ahead of K = 15000,
+# docs/results.md "Figure 5.3"). BD-COACH's value is provisional, the rule's choice on the
+# cells published so far (the thesis' middle values); run with the printed overrides once
+# both figures are complete.
 # error_magnitude / buffer_size follow the job's method through the interpolations below;
 # setting them on the command line overrides both.
 best:
@@ -21,7 +22,7 @@ best:
     buffer_size: 15000
   d_coach:
     error_magnitude: 0.1
-    buffer_size: 15000
+    buffer_size: 30000
 error_magnitude: ${best.${method.name}.error_magnitude}
 buffer_size: ${best.${method.name}.buffer_size}
 total_steps: 75000

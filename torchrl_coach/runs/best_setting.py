@@ -9,8 +9,8 @@ K = 15000) and 5.2 (K = 3000, 15000, 30000 at e = 0.1) trained with relative obs
 The thesis does not write how "best" was scored; its figures plot success against time steps,
 so here a cell's score is each seed's mean success over all its evaluations (the area under
 its curve), averaged over the seeds and then over the three tasks, each task weighing the
-same. The combination with the highest score is chosen; an exact tie goes to the one with
-fewer corrections at the end. While some cells are missing, candidates are compared pairwise
+same. The combination with the highest score is chosen; a tie (the same successes, up to the
+float rounding of their sums) goes to the one with fewer corrections at the end. While some cells are missing, candidates are compared pairwise
 on the tasks both have (a candidate ranks by how many others it beats there), since a mean over
 fewer tasks is not comparable with one over more: leaving out the hardest task would otherwise
 lift a candidate above one that beats it everywhere they meet. With every cell there this is the
@@ -35,6 +35,11 @@ METHODS = ("bd_coach", "d_coach")
 FIG5_1 = ((0.01, 15000), (0.1, 15000), (1.0, 15000))
 FIG5_2 = ((0.1, 3000), (0.1, 15000), (0.1, 30000))
 CANDIDATES = tuple(dict.fromkeys(FIG5_1 + FIG5_2))
+#: Scores closer than this are a tie. A score is a mean of success rates, multiples of one
+#: evaluation episode in (episodes x evaluations x seeds x tasks), about 1e-4 in chapter 5, so
+#: two cells that differ at all differ by far more; summing the same rates in another order
+#: differs by a few ulps (1e-16 each), far less.
+SCORE_TIE = 1e-9
 
 
 @dataclass
@@ -75,7 +80,8 @@ class Candidate:
             if tasks
             else ((c.score, c.final_corrections) for c in (self, other))
         )
-        return mine[0] > theirs[0] or (mine[0] == theirs[0] and mine[1] < theirs[1])
+        ahead = mine[0] - theirs[0]
+        return ahead > SCORE_TIE or (abs(ahead) <= SCORE_TIE and mine[1] < theirs[1])
 
 
 @dataclass
