@@ -90,6 +90,31 @@ def test_stacked_buffer_samples_what_the_single_run_buffer_samples():
     assert stacked.lengths().tolist() == [len(b) for b in singles] == [capacity, capacity]
 
 
+def test_the_capacity_changes_nothing_until_the_buffer_fills():
+    # Why a short training is the same run at K = 15000 and K = 30000 (docs/robustness.md):
+    # the sampler draws from the stored rows only, with the same generator draws.
+    small, large = (
+        StackedCorrectionBuffer(
+            2, k, batch_size=3, generators=[sampling_generator(s) for s in (5, 6)]
+        )
+        for k in (8, 16)
+    )
+    same = []
+    for i in range(12):
+        data = TensorDict(
+            observation=torch.full((2, 6), float(i)),
+            action=torch.zeros(2, 4),
+            feedback=torch.ones(2, 4),
+            batch_size=[2],
+        )
+        for buffer in (small, large):
+            buffer.add(torch.tensor([0, 1]), data)
+        batches = [b.sample(torch.tensor([0, 1]))["observation"] for b in (small, large)]
+        same.append(torch.equal(*batches))
+    # the first 8 writes fit both; from the 9th on the small one has dropped its oldest rows
+    assert all(same[:8]) and not all(same[8:])
+
+
 def test_per_run_loss_is_the_single_run_loss():
     def per_run_loss(predicted, target):  # the loss of each of the stacked runs
         return human_model_loss(predicted, target, run_dims=1)

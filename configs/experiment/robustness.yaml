@@ -7,7 +7,7 @@
 #
 #   python recipes/train.py -m +experiment=robustness             # BD-COACH, D-COACH: 36 jobs of 5 seeds
 #   python recipes/train.py -m +experiment=robustness method=hg_dagger num_seeds=1 seed=0,1,2,3,4
-#   python -m torchrl_coach.robustness results/grid/robustness --out results/robustness
+#   python recipes/robustness.py results/grid/robustness --out results/robustness
 #
 # The COACH methods train their 5 seeds in one process (torchrl_coach/trainers/vectorized.py); HG-DAgger
 # has no many-seed engine and runs one seed per job (the second command, 90 jobs). Both write
@@ -17,15 +17,18 @@
 # A command-line value of a swept key replaces its sweep, e.g. `env=plate_slide` runs one task,
 # `teacher.noise={sign_flip:0.1}` one noise level.
 #
-# Each method at its best (e, K) of Figures 5.1 / 5.2 (recipes/best_setting.py's choice on the
-# cells published so far, as in configs/experiment/fig5_3.yaml: e = 0.1, K = 15000 for both). HG-DAgger reads neither (its data set keeps every intervention).
+# Each method at its best (e, K) of Figures 5.1 / 5.2, as in configs/experiment/fig5_3.yaml
+# (recipes/best_setting.py): D-COACH e = 0.1, K = 30000 (final); BD-COACH e = 0.1, K = 15000
+# (provisional). A training shorter than K corrections never fills its buffer, so there K
+# changes nothing (tests/test_vectorized.py). HG-DAgger reads neither (its data set keeps
+# every intervention).
 best:
   bd_coach:
     error_magnitude: 0.1
     buffer_size: 15000
   d_coach:
     error_magnitude: 0.1
-    buffer_size: 15000
+    buffer_size: 30000
   coach:                     # basic COACH (Algorithm 2) at the e of the other two; it has no buffer
     error_magnitude: 0.1
     buffer_size: 15000       # not used
