@@ -45,7 +45,7 @@ matplotlib.use("Agg")  # files only: no display needed
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 from matplotlib.ticker import FuncFormatter, NullFormatter  # noqa: E402
-from plot import LABEL, STYLE, finish_panel, save_figure, selected_runs  # noqa: E402
+from plot import LABEL, STYLE, finish_panel, save_with_figure_legend, selected_runs  # noqa: E402
 
 from torchrl_coach.runs.results import (  # noqa: E402
     Group,
@@ -342,19 +342,9 @@ def draw(steps_rows: list[dict], effort_rows: list[dict], out: Path, ylabel: str
                 ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
                 ax.xaxis.set_minor_formatter(NullFormatter())
             finish_panel(ax, task, xlabel, ylabel, legend="none")
-    # One legend for the figure, under the panels: colours (conditions) and line styles
-    # (methods) mean the same in every panel, and inside the axes a legend of many cells
-    # hides some of their curves.
-    legend: dict[str, object] = {}
-    for ax in axes.flat:
-        for handle, label in zip(*ax.get_legend_handles_labels()):
-            legend.setdefault(label, handle)
-    width, height = fig.get_size_inches()
-    columns = 2 if len(tasks) > 1 else 1  # two entries side by side need two panels' width
-    below = 0.2 * math.ceil(len(legend) / columns)  # inches: one line per row of entries
-    fig.set_size_inches(width, height + below)
-    fig.legend(legend.values(), legend.keys(), loc="lower center", ncol=columns, fontsize=8)
-    save_figure(fig, out, rect=(0, below / (height + below) + 0.01, 1, 1))
+    # colours (conditions) and line styles (methods) mean the same in every panel; two
+    # entries side by side need two panels' width
+    save_with_figure_legend(fig, axes, out, columns=2 if len(tasks) > 1 else 1)
 
 
 def markdown(rows: list[dict], threshold: float) -> str:

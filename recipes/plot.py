@@ -161,6 +161,24 @@ def finish_panel(ax, task: str, xlabel: str, ylabel: str, legend: str = "inside"
         ax.legend(fontsize=7)
 
 
+def save_with_figure_legend(fig, axes, path: Path, columns: int) -> None:
+    """``save_figure`` with one legend for the whole figure, under its panels.
+
+    For figures whose colours and line styles mean the same in every panel: one legend says
+    it once, where one per panel repeats it and a legend inside the axes hides some curves.
+    An entry is a label; the first panel that draws it gives its handle.
+    """
+    legend: dict[str, object] = {}
+    for ax in axes.flat:
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            legend.setdefault(label, handle)
+    width, height = fig.get_size_inches()
+    below = 0.2 * -(-len(legend) // columns)  # inches: one line per row of entries
+    fig.set_size_inches(width, height + below)
+    fig.legend(legend.values(), legend.keys(), loc="lower center", ncol=columns, fontsize=8)
+    save_figure(fig, path, rect=(0, below / (height + below) + 0.01, 1, 1))
+
+
 def save_figure(fig, path: Path, rect: tuple[float, float, float, float] | None = None) -> None:
     """``<path>.png`` and ``<path>.pdf``; ``rect``: the part of the figure the panels fill
     (the rest is left to a figure legend)."""

@@ -32,7 +32,7 @@ matplotlib.use("Agg")  # files only: no display needed
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
-from plot import LABEL, STYLE, finish_panel, save_figure  # noqa: E402
+from plot import LABEL, STYLE, finish_panel, save_with_figure_legend  # noqa: E402
 
 from torchrl_coach.runs.results import bootstrap_interval  # noqa: E402
 
@@ -136,6 +136,8 @@ def summarize(groups, resamples: int, seed: int) -> list[dict]:
 def draw(rows: list[dict], out: Path) -> None:
     models = [m for m in MODELS if any(r["noise"] == m and r["level"] > 0 for r in rows)]
     tasks = sorted({r["task"] for r in rows})
+    # one colour per method in every panel, so one legend serves the figure
+    colour = {m: f"C{i % 10}" for i, m in enumerate(sorted({r["method"] for r in rows}))}
     fig, axes = plt.subplots(
         len(tasks), len(models), figsize=(4.2 * len(models), 3.4 * len(tasks)), squeeze=False
     )
@@ -161,17 +163,18 @@ def draw(rows: list[dict], out: Path) -> None:
                 ]
                 label = f"{LABEL.get(method, method)} ({points[0]['seeds']} seeds)"
                 ax.errorbar(
-                    x, y, yerr=err, ls=STYLE.get(method, "-"), marker="o", capsize=3, label=label
-                )
+                    x, y, yerr=err, ls=STYLE.get(method, "-"), color=colour[method], marker="o",
+                    capsize=3, label=label,
+                )  # fmt: skip
             steps = sorted({r["total_steps"] for r in mine})
             finish_panel(
                 ax,
                 f"{task}, {'/'.join(map(str, steps))} steps",
                 MODELS[model],
                 "mean success over all evals (%)",
-                legend="below",
+                legend="none",
             )
-    save_figure(fig, out)
+    save_with_figure_legend(fig, axes, out, columns=min(len(colour), 4))
 
 
 def main() -> None:

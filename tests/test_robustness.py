@@ -28,7 +28,13 @@ def compose_study(*overrides: str):
 def test_the_coach_cells_run_their_seeds_together_at_the_best_e_and_k(method):
     cfg = compose_study(f"method={method}", "teacher.noise={direction_deg:30.0}")
     assert config_problems(cfg) == []
-    assert cfg.num_seeds == 5 and cfg.error_magnitude == 0.1 and cfg.buffer_size == 15000
+    # each method at Figure 5.3's setting (configs/experiment/fig5_3.yaml), which the two
+    # configs must not disagree on
+    with initialize_config_dir(str(ROOT / "configs"), version_base="1.3"):
+        best = compose("train", overrides=["+experiment=fig5_3", f"method={method}"])
+    assert cfg.num_seeds == 5
+    assert (cfg.error_magnitude, cfg.buffer_size) == (best.error_magnitude, best.buffer_size)
+    assert cfg.buffer_size == {"bd_coach": 15000, "d_coach": 30000}[method]
     # the swept value merges into the node: the other models stay off
     noise = OmegaConf.to_container(cfg.teacher.noise)
     assert noise == {
