@@ -11,9 +11,9 @@
 # by the mean success over all evaluations, averaged over seeds and tasks) and prints the
 # best.<method>.* overrides to run with. D-COACH's five candidates are all published, and the
 # rule chooses e = 0.1, K = 30000 (one evaluation episode of 9000 ahead of K = 15000,
-# docs/results.md "Figure 5.3"). BD-COACH's value is provisional, the rule's choice on the
-# cells published so far (the thesis' middle values); run with the printed overrides once
-# both figures are complete.
+# docs/results.md "Figure 5.3"). BD-COACH's value is provisional, the thesis' middle values,
+# while its cells of Figures 5.1 / 5.2 are incomplete (the rule's ranking of them moves as they
+# come in); run with the printed overrides once both figures are complete.
 # error_magnitude / buffer_size follow the job's method through the interpolations below;
 # setting them on the command line overrides both.
 best:

@@ -19,9 +19,9 @@
 #
 # Each method at its best (e, K) of Figures 5.1 / 5.2, as in configs/experiment/fig5_3.yaml
 # (recipes/best_setting.py): D-COACH e = 0.1, K = 30000 (final); BD-COACH e = 0.1, K = 15000
-# (provisional). A training shorter than K corrections never fills its buffer, so there K
-# changes nothing (tests/test_vectorized.py). HG-DAgger reads neither (its data set keeps
-# every intervention).
+# (provisional, the thesis' middle values). A training shorter than K corrections never fills
+# its buffer, so there K changes nothing (tests/test_vectorized.py). HG-DAgger reads neither
+# (its data set keeps every intervention).
 best:
   bd_coach:
     error_magnitude: 0.1
