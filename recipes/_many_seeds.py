@@ -33,6 +33,7 @@ from torchrl_coach.runs.many_seeds import (
 )
 from torchrl_coach.runs.tracking import (
     AGGREGATE_PREFIX,
+    discard_rows_after,
     episode_metrics,
     eval_metrics,
     finish,
@@ -56,8 +57,8 @@ def train_many_seeds(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     ``success_rate_mean`` / ``_std``, ``feedback_rate_mean`` / ``_std`` (sample
     standard deviations across seeds) and ``wall_time``
     (``tracking.read_scalars(run_dir, prefix="aggregate/")`` reads them). A resumed
-    run appends to the logs as a single run does: a step logged again by the resumed
-    run supersedes the rows the stopped one wrote after its last checkpoint.
+    run appends to the logs as a single run does, after dropping the rows the stopped one
+    wrote past its last checkpoint (``tracking.discard_rows_after``).
     """
     torch.set_num_threads(int(cfg.num_threads))
     run_dir = Path(run_dir)
@@ -71,6 +72,7 @@ def train_many_seeds(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         # evaluation; the envs start new episodes, as a resumed single run does.
         try:
             done_steps, episode = restore_vectorized_state(run, run_dir)
+            discard_rows_after(run_dir, done_steps)  # the stopped run's steps past it
             if done_steps >= total:
                 raise ValueError(f"the run already holds {done_steps} >= total_steps steps.")
         except Exception:

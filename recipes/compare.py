@@ -22,7 +22,12 @@ see ``torchrl_coach/runs/grid.py``), and writes, per group:
   evaluation steps both have, and in the effort at the last of them, with 95 % bootstrap
   intervals (each group's seeds resampled on their own);
 * ``<out>.png/.pdf``: both curves, with the bands; the summary and the differences as
-  Markdown tables.
+  Markdown tables;
+* with ``--grid``, ``<out>_feedback.png/.pdf`` and ``.csv``: the percent of time steps with
+  feedback per training episode against the episode (the thesis' Annex B), the mean over
+  seeds with a band of one standard deviation, a trailing mean of ``--smooth`` episodes, drawn
+  up to the last episode that half of a group's seeds reach (episodes end on success, so
+  seeds differ in how many they have); the CSV holds every episode, unsmoothed.
 
 With ``--taught-episodes N`` the success at each evaluation step is that of the last N
 training episodes instead (the episodes the teacher corrected, as the thesis measures its
@@ -46,6 +51,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 from matplotlib.ticker import FuncFormatter, NullFormatter  # noqa: E402
 from plot import LABEL, STYLE, finish_panel, save_with_figure_legend, selected_runs  # noqa: E402
+from plot import draw as draw_curves  # noqa: E402
 
 from torchrl_coach.runs.results import (  # noqa: E402
     Group,
@@ -54,10 +60,12 @@ from torchrl_coach.runs.results import (  # noqa: E402
     bootstrap_interval,
     find_runs,
     group_of,
+    published_curves,
     published_seed_curves,
     run_config,
     scalars,
     taught_success_curve,
+    write_csv,
 )
 
 EFFORT_LEVELS = (500, 1000, 2000, 3000, 5000, 7500, 10000, 15000, 20000, 30000, 50000, 75000)
@@ -200,6 +208,9 @@ def main() -> None:
     parser.add_argument("--threshold", type=float, default=0.9)
     parser.add_argument("--seed", type=int, default=0, help="seed of the bootstrap resampling")
     parser.add_argument(
+        "--smooth", type=int, default=10, help="--grid's feedback figure: trailing mean of episodes"
+    )
+    parser.add_argument(
         "--taught-episodes",
         type=int,
         metavar="N",
@@ -210,6 +221,8 @@ def main() -> None:
         parser.error(f"--taught-episodes must be >= 1, got {args.taught_episodes}.")
     if args.taught_episodes is not None and args.grid:
         parser.error("--taught-episodes reads the runs' episode logs; --grid has only evaluations")
+    if args.smooth < 1:
+        parser.error(f"--smooth must be >= 1 episode, got {args.smooth}.")
     if args.resamples < 1:
         parser.error(f"--resamples must be >= 1, got {args.resamples}.")
     if not 0.0 < args.threshold <= 1.0:
@@ -289,10 +302,30 @@ def main() -> None:
         else f"success, last {args.taught_episodes} taught episodes (%)"
     )
     draw(steps_rows, effort_rows, args.out, f"{what}\n95 % bootstrap band")
+    if args.grid:
+        draw_feedback(published_curves(args.roots, "feedback_rate"), args.out, args.smooth)
     print(markdown(summary_rows, args.threshold))
     if difference_rows:
         print()
         print(markdown_differences(difference_rows))
+
+
+def draw_feedback(feedback: dict, out: Path, smooth: int) -> None:
+    """Annex B's figure of the grid cells (see the module's docstring)."""
+    if not feedback:
+        return
+    path = out.with_name(out.name + "_feedback")
+    write_csv(feedback, path.with_suffix(".csv"))
+    # the late episodes of a few seeds alone would end the curves in noise
+    kept = {}
+    for group, points in feedback.items():
+        most = points[0][3]  # every seed has a first episode
+        kept[group] = [p for p in points if 2 * p[3] >= most]
+    smoothed = f"\nmean of {smooth} episodes" if smooth > 1 else ""
+    draw_curves(
+        kept, f"time steps with feedback (%){smoothed}", "training episode", 1.0, path,
+        smooth=smooth, legend="figure",
+    )  # fmt: skip
 
 
 def draw(steps_rows: list[dict], effort_rows: list[dict], out: Path, ylabel: str) -> None:

@@ -114,7 +114,19 @@ def moving_average(values: list[float], window: int) -> list[float]:
     return out
 
 
-def draw(curves, ylabel: str, xlabel: str, scale: float, path: Path, smooth: int = 1) -> None:
+def draw(
+    curves,
+    ylabel: str,
+    xlabel: str,
+    scale: float,
+    path: Path,
+    smooth: int = 1,
+    legend: str = "inside",
+) -> None:
+    """One panel per task, one curve per group with a band of one standard deviation.
+
+    ``legend="figure"``: one legend under the panels, for figures of many groups per panel.
+    """
     tasks = sorted({g.task for g in curves})
     conditions = sorted({g.condition for g in curves})
     colour = {c: f"C{i % 10}" for i, c in enumerate(conditions)}
@@ -126,7 +138,7 @@ def draw(curves, ylabel: str, xlabel: str, scale: float, path: Path, smooth: int
             xs = [p[0] for p in points]
             mean = moving_average([scale * p[1] for p in points], smooth)
             std = moving_average([scale * p[2] for p in points], smooth)
-            n = max(p[3] for p in points)
+            n = points[0][3]  # every seed has a first point (a ragged end has fewer)
             label = f"{LABEL.get(group.method, group.method)} ({group.condition}; {n} seeds)"
             (line,) = ax.plot(
                 xs,
@@ -139,8 +151,11 @@ def draw(curves, ylabel: str, xlabel: str, scale: float, path: Path, smooth: int
             lo = [max(0.0, m - s) for m, s in zip(mean, std)]
             hi = [min(100.0, m + s) for m, s in zip(mean, std)]
             ax.fill_between(xs, lo, hi, color=line.get_color(), alpha=0.15, linewidth=0)
-        finish_panel(ax, task, xlabel, ylabel)
-    save_figure(fig, path)
+        finish_panel(ax, task, xlabel, ylabel, legend="none" if legend == "figure" else legend)
+    if legend == "figure":
+        save_with_figure_legend(fig, axes, path, columns=2 if len(tasks) > 1 else 1)
+    else:
+        save_figure(fig, path)
 
 
 def finish_panel(ax, task: str, xlabel: str, ylabel: str, legend: str = "inside") -> None:

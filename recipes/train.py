@@ -36,6 +36,7 @@ from torchrl_coach.runs.experiment import (
 from torchrl_coach.runs.grid import grid_cell
 from torchrl_coach.runs.interrupt import StopRequest
 from torchrl_coach.runs.tracking import (
+    discard_rows_after,
     episode_metrics,
     eval_metrics,
     finish,
@@ -98,6 +99,7 @@ def main(cfg: DictConfig) -> dict:
     counters = {"step": 0, "episode": 0}
     if cfg.resume:  # the networks, optimizers, buffer, teacher and counters of the last eval
         counters = restore_run_state(run, run_dir)
+        discard_rows_after(run_dir, counters["step"])  # the stopped run's steps past it
     else:
         OmegaConf.save(cfg, run_dir / "config.yaml")
     loggers = make_loggers(cfg, run_dir, name=run_dir.name)

@@ -80,11 +80,24 @@ def test_grid_publishes_each_cell_and_skips_finished_ones(tmp_path):
     sys.path.insert(0, str(ROOT / "recipes"))
     from compare import per_seed_curves
 
-    from torchrl_coach.runs.results import find_runs, published_seed_curves
+    from torchrl_coach.runs.results import (
+        aggregate,
+        find_runs,
+        published_curves,
+        published_seed_curves,
+    )
 
     from_runs = per_seed_curves(find_runs([tmp_path / "multirun"]))
     from_results = published_seed_curves([tmp_path / "results"])
     assert len(from_results) == 2 and from_results == from_runs
+    # Annex B's curve too, to the 4 decimals the cells are written with
+    feedback = aggregate(find_runs([tmp_path / "multirun"]), "episode/", "feedback_rate", "index")
+    published_feedback = published_curves([tmp_path / "results"], "feedback_rate")
+    assert published_feedback.keys() == feedback.keys()
+    for group, points in feedback.items():
+        got = published_feedback[group]
+        assert [(p[0], p[3]) for p in got] == [(p[0], p[3]) for p in points]
+        assert all(abs(a[i] - b[i]) <= 5e-5 for a, b in zip(got, points) for i in (1, 2))
     one_cell = published / f"{CELL.format(e='1.0')}_seeds.csv"
     assert list(published_seed_curves([one_cell])) == [
         g for g in from_results if g.condition.startswith("e=1.0")
@@ -200,3 +213,21 @@ def test_a_many_seeds_folder_of_either_layout_tells_its_last_evaluation(tmp_path
     assert cell.trained_steps() == 300 and cell.finished()
     (cell.run_dir / "aggregate.csv").unlink()  # today's layout alone
     assert cell.trained_steps() == 300
+
+
+def test_published_curves_pool_the_cells_of_one_group(tmp_path):
+    from torchrl_coach.runs.results import published_curves
+
+    header = "curve,task,method,condition,step,mean,std,seeds\n"
+    for seed, rate in ((0, 10.0), (1, 30.0)):  # one cell per seed, as HG-DAgger's are
+        base = tmp_path / f"cell_seed{seed}_n1"
+        (base.parent / f"{base.name}_seeds.csv").write_text("seed,step\n")
+        (base.parent / f"{base.name}.csv").write_text(
+            header
+            + f'feedback_rate,plate-slide,hg_dagger,"relative, raw oracle",1,{rate},0.0,1\n'
+            + f'success_rate,plate-slide,hg_dagger,"relative, raw oracle",100,{rate},0.0,1\n'
+        )
+    ((group, points),) = published_curves([tmp_path], "feedback_rate").items()
+    assert group.method == "hg_dagger"
+    # the two seeds together: mean 20, population standard deviation 10 (as mean_std's)
+    assert points == [(1, 20.0, 10.0, 2)]

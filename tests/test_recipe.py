@@ -216,7 +216,13 @@ def test_resume_continues_from_the_last_checkpoint(tmp_path):
     payload, meta = load_checkpoint(run_dir / "checkpoint.pt")
     assert payload["counters"]["step"] == 600 and meta["method"] == "d_coach"
     corrections = payload["updater"]["counts"]["corrections"]
+    # what a run killed after its checkpoint leaves behind: rows the resumed run must drop
+    stale_csv = run_dir / "logs/scalars/episode/index.csv"
+    with stale_csv.open("a") as f:
+        f.write("601,99.0\n")
     train(tmp_path / "hydra", f"resume={run_dir}", "total_steps=900")
+    indices = [float(line.split(",")[1]) for line in stale_csv.read_text().splitlines()]
+    assert 99.0 not in indices and indices == sorted(set(indices))  # each episode once
     evals = read_scalars(run_dir, prefix="eval/")
     assert list(evals) == [300, 600, 900]
     assert evals[900]["cumulative_corrections"] > corrections

@@ -511,7 +511,14 @@ def test_recipe_with_several_seeds_and_resume(tmp_path):
     ):
         with (tmp_path / f"{name}.csv").open("a") as f:
             f.write(f"450,{stale}\n")
+    # and an episode the dead run ended past the checkpoint: the resumed run's envs start
+    # new episodes, so no later row would supersede it
+    index_csv = tmp_path / "seed_3/logs/scalars/episode/index.csv"
+    with index_csv.open("a") as f:
+        f.write("301,99.0\n")
     train_seeds(tmp_path / "hydra", f"resume={tmp_path}", "total_steps=450")
+    indices = [float(line.split(",")[1]) for line in index_csv.read_text().splitlines()]
+    assert 99.0 not in indices and indices == sorted(set(indices))  # each episode once
     assert eval_steps(tmp_path) == [(150, 3), (150, 4), (300, 3), (300, 4), (450, 3), (450, 4)]
     agg = read_scalars(tmp_path, prefix=AGGREGATE_PREFIX)
     assert list(agg) == [150, 300, 450]

@@ -321,6 +321,38 @@ def published_seed_curves(roots: list[Path]) -> dict[Group, list[SeedCurve]]:
     return out
 
 
+def published_curves(roots: list[Path], curve: str) -> dict[Group, list[tuple]]:
+    """Per group, one curve of the grid cells published under ``roots``, as :func:`aggregate`
+    gives it: ``[(x, mean, std, seeds), ...]`` from each cell's ``<cell>.csv``.
+
+    ``curve`` names the rows to read (``feedback_rate``: per training episode, Annex B). Roots
+    are read as :func:`published_seed_curves` reads them. Cells of one group (one cell per seed)
+    are pooled: the mean weighted by seeds, the standard deviation of all their seeds together.
+    """
+    sums: dict[Group, dict[int, list[float]]] = defaultdict(lambda: defaultdict(lambda: [0.0] * 3))
+    for root in roots:
+        for seeds_csv in [root] if root.is_file() else sorted(root.rglob("*_seeds.csv")):
+            cell_csv = seeds_csv.with_name(seeds_csv.name[: -len("_seeds.csv")] + ".csv")
+            with cell_csv.open(newline="") as f:
+                for row in csv.DictReader(f):
+                    if row["curve"] != curve:
+                        continue
+                    group = Group(row["task"], row["method"], row["condition"])
+                    n, m, sd = int(row["seeds"]), float(row["mean"]), float(row["std"])
+                    acc = sums[group][int(row["step"])]
+                    acc[0] += n
+                    acc[1] += n * m
+                    acc[2] += n * (sd * sd + m * m)  # the population variance, as mean_std's
+    out = {}
+    for group, points in sums.items():
+        out[group] = []
+        for x in sorted(points):
+            n, first, second = points[x]
+            mean = first / n
+            out[group].append((x, mean, math.sqrt(max(0.0, second / n - mean * mean)), int(n)))
+    return out
+
+
 def taught_success_curve(run: Run, episodes: int = 5) -> SeedCurve:
     """A run's curve with the success of its taught episodes in place of its evaluations.
 

@@ -403,6 +403,30 @@ def finish(loggers: list[Logger]) -> None:
             logger.experiment.finish()
 
 
+def discard_rows_after(root: str | Path, step: int) -> int:
+    """Drops the CSV log rows past ``step`` under ``root`` (its run's and its seeds' logs).
+
+    A run resumed from its checkpoint at ``step`` repeats the steps after it, but not the
+    same episodes (its envs start new ones), so the rows the stopped run wrote past its
+    checkpoint would stay beside the new run's: episodes counted twice, and steps of a
+    trajectory that was thrown away. Each file is rewritten through a temporary file, so a
+    crash leaves it whole, old or new. Returns how many rows were dropped.
+    """
+    dropped = 0
+    for path in sorted(Path(root).rglob(f"{LOG_SUBDIR}/scalars/**/*.csv")):
+        with path.open(newline="") as f:
+            rows = list(csv.reader(f))
+        kept = [r for r in rows if len(r) != 2 or int(float(r[0])) <= step]
+        if len(kept) == len(rows):
+            continue
+        dropped += len(rows) - len(kept)
+        tmp = path.with_name(path.name + ".tmp")
+        with tmp.open("w", newline="") as f:
+            csv.writer(f).writerows(kept)
+        os.replace(tmp, path)
+    return dropped
+
+
 def read_scalars(run_dir: str | Path, prefix: str = "") -> dict[int, dict[str, float]]:
     """``{step: {metric: value}}`` from the CSV files of a run (metrics under ``prefix``)."""
     root = Path(run_dir) / LOG_SUBDIR / "scalars"
