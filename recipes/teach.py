@@ -28,7 +28,12 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl_coach.runs.checkpoint import load_checkpoint
 from torchrl_coach.runs.cli import report_errors
 from torchrl_coach.runs.experiment import save_models
-from torchrl_coach.runs.tracking import finish, log_corrections, make_loggers
+from torchrl_coach.runs.tracking import (
+    discard_rows_after,
+    finish,
+    log_corrections,
+    make_loggers,
+)
 from torchrl_coach.teaching.build import build_session, validate_teach_config
 from torchrl_coach.teaching.snapshots import BUFFER_DIR
 
@@ -56,6 +61,9 @@ def main(cfg: DictConfig) -> dict:
         OmegaConf.save(cfg, run_dir / "config.yaml")
     else:
         OmegaConf.save(cfg, run_dir / f"config.resume{session.state.resumes}.yaml")
+        # the killed session's rows past its checkpoint; safe here, as TorchRL's CSV logger
+        # opens its files at the first row it logs
+        discard_rows_after(run_dir, session.step)
         print(
             f"resuming {run_dir}: step {session.step}, episode {session.episode}, "
             f"{session.run.updater.counts['corrections']} corrections"

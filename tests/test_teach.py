@@ -453,6 +453,10 @@ def test_sigkill_then_resume_keeps_every_correction_up_to_the_checkpoint(tmp_pat
     expected = reference.run.buffer[:]
     assert len(expected) == saved_corrections
     ref_episodes = reference.state.episodes
+    # an episode the killed session ended past its checkpoint: the resumed one drops it
+    index_csv = run_dir / "logs/scalars/episode/index.csv"
+    with index_csv.open("a") as f:
+        f.write(f"{saved_step + 1},999.0\n")
 
     resumed = subprocess.run(
         _teach_cmd(run_dir, *args, f"resume={run_dir}", f"total_steps={saved_step + 25}"),
@@ -468,6 +472,8 @@ def test_sigkill_then_resume_keeps_every_correction_up_to_the_checkpoint(tmp_pat
     assert payload["updater"]["t"] == saved_step + 25
     assert payload["session"]["resumes"] == 1
     assert payload["session"]["episodes"] >= ref_episodes
+    indices = [float(line.split(",")[1]) for line in index_csv.read_text().splitlines()]
+    assert 999.0 not in indices and indices == sorted(set(indices))  # each episode once
     counts = payload["updater"]["counts"]
     assert counts["corrections"] > saved_corrections  # the script corrects most steps
     session = build_session(
