@@ -31,6 +31,7 @@ pairs (solid BD-COACH, dotted D-COACH) per condition.
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 import matplotlib
@@ -188,7 +189,7 @@ def save_with_figure_legend(fig, axes, path: Path, columns: int) -> None:
         for handle, label in zip(*ax.get_legend_handles_labels()):
             legend.setdefault(label, handle)
     width, height = fig.get_size_inches()
-    below = 0.2 * -(-len(legend) // columns)  # inches: one line per row of entries
+    below = 0.2 * math.ceil(len(legend) / columns)  # inches: one line per row of entries
     fig.set_size_inches(width, height + below)
     fig.legend(legend.values(), legend.keys(), loc="lower center", ncol=columns, fontsize=8)
     save_figure(fig, path, rect=(0, below / (height + below) + 0.01, 1, 1))

@@ -13,6 +13,7 @@ import csv
 import functools
 import math
 from collections import defaultdict
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -288,6 +289,19 @@ def write_final(runs: list[Run], path: Path) -> list[dict[str, str]]:
 SeedCurve = list[tuple[int, float, float]]
 
 
+def _published_cells(roots: list[Path]) -> Iterator[Path]:
+    """Each grid cell's ``<cell>_seeds.csv`` under ``roots`` (a root may be one such file)."""
+    for root in roots:
+        if root.is_file() and not root.name.endswith("_seeds.csv"):
+            raise ValueError(f"{root} is not a grid cell's <cell>_seeds.csv nor a folder")
+        yield from [root] if root.is_file() else sorted(root.rglob("*_seeds.csv"))
+
+
+def _beside(seeds_csv: Path, suffix: str) -> Path:
+    """The cell's file with ``suffix`` beside its ``<cell>_seeds.csv``."""
+    return seeds_csv.with_name(seeds_csv.name[: -len("_seeds.csv")] + suffix)
+
+
 def published_seed_curves(roots: list[Path]) -> dict[Group, list[SeedCurve]]:
     """Per group, per seed, the curves of the grid cells published under ``roots``.
 
@@ -299,25 +313,22 @@ def published_seed_curves(roots: list[Path]) -> dict[Group, list[SeedCurve]]:
     are) make one group of all their seeds.
     """
     out: dict[Group, list[SeedCurve]] = defaultdict(list)
-    for root in roots:
-        if root.is_file() and not root.name.endswith("_seeds.csv"):
-            raise ValueError(f"{root} is not a grid cell's <cell>_seeds.csv nor a folder")
-        for seeds_csv in [root] if root.is_file() else sorted(root.rglob("*_seeds.csv")):
-            final_csv = seeds_csv.with_name(seeds_csv.name[: -len("_seeds.csv")] + "_final.csv")
-            with final_csv.open(newline="") as f:
-                final = next(csv.DictReader(f))
-            group = Group(final["task"], final["method"], final["condition"])
-            per_seed: dict[int, SeedCurve] = defaultdict(list)
-            with seeds_csv.open(newline="") as f:
-                for row in csv.DictReader(f):
-                    per_seed[int(row["seed"])].append(
-                        (
-                            int(row["step"]),
-                            float(row["cumulative_corrections"]),
-                            float(row["success_rate"]),
-                        )
+    for seeds_csv in _published_cells(roots):
+        final_csv = _beside(seeds_csv, "_final.csv")
+        with final_csv.open(newline="") as f:
+            final = next(csv.DictReader(f))
+        group = Group(final["task"], final["method"], final["condition"])
+        per_seed: dict[int, SeedCurve] = defaultdict(list)
+        with seeds_csv.open(newline="") as f:
+            for row in csv.DictReader(f):
+                per_seed[int(row["seed"])].append(
+                    (
+                        int(row["step"]),
+                        float(row["cumulative_corrections"]),
+                        float(row["success_rate"]),
                     )
-            out[group] += [sorted(per_seed[s]) for s in sorted(per_seed)]
+                )
+        out[group] += [sorted(per_seed[s]) for s in sorted(per_seed)]
     return out
 
 
@@ -330,19 +341,17 @@ def published_curves(roots: list[Path], curve: str) -> dict[Group, list[tuple]]:
     are pooled: the mean weighted by seeds, the standard deviation of all their seeds together.
     """
     sums: dict[Group, dict[int, list[float]]] = defaultdict(lambda: defaultdict(lambda: [0.0] * 3))
-    for root in roots:
-        for seeds_csv in [root] if root.is_file() else sorted(root.rglob("*_seeds.csv")):
-            cell_csv = seeds_csv.with_name(seeds_csv.name[: -len("_seeds.csv")] + ".csv")
-            with cell_csv.open(newline="") as f:
-                for row in csv.DictReader(f):
-                    if row["curve"] != curve:
-                        continue
-                    group = Group(row["task"], row["method"], row["condition"])
-                    n, m, sd = int(row["seeds"]), float(row["mean"]), float(row["std"])
-                    acc = sums[group][int(row["step"])]
-                    acc[0] += n
-                    acc[1] += n * m
-                    acc[2] += n * (sd * sd + m * m)  # the population variance, as mean_std's
+    for seeds_csv in _published_cells(roots):
+        with _beside(seeds_csv, ".csv").open(newline="") as f:
+            for row in csv.DictReader(f):
+                if row["curve"] != curve:
+                    continue
+                group = Group(row["task"], row["method"], row["condition"])
+                n, m, sd = int(row["seeds"]), float(row["mean"]), float(row["std"])
+                acc = sums[group][int(row["step"])]
+                acc[0] += n
+                acc[1] += n * m
+                acc[2] += n * (sd * sd + m * m)  # the population variance, as mean_std's
     out = {}
     for group, points in sums.items():
         out[group] = []
