@@ -72,9 +72,9 @@ def train_many_seeds(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         # evaluation; the envs start new episodes, as a resumed single run does.
         try:
             done_steps, episode = restore_vectorized_state(run, run_dir)
-            discard_rows_after(run_dir, done_steps)  # the stopped run's steps past it
-            if done_steps >= total:
+            if done_steps >= total:  # refused before any log is touched
                 raise ValueError(f"the run already holds {done_steps} >= total_steps steps.")
+            discard_rows_after(run_dir, done_steps)  # the stopped run's steps past it
         except Exception:
             run.close()
             raise

@@ -99,6 +99,8 @@ def main(cfg: DictConfig) -> dict:
     counters = {"step": 0, "episode": 0}
     if cfg.resume:  # the networks, optimizers, buffer, teacher and counters of the last eval
         counters = restore_run_state(run, run_dir)
+        if counters["step"] >= int(cfg.total_steps):  # refused before any log is touched
+            raise ValueError(f"the run already holds {counters['step']} >= total_steps steps.")
         discard_rows_after(run_dir, counters["step"])  # the stopped run's steps past it
     else:
         OmegaConf.save(cfg, run_dir / "config.yaml")
@@ -107,8 +109,6 @@ def main(cfg: DictConfig) -> dict:
     video = make_eval_video(cfg, run_dir, loggers, counters["step"] // int(cfg.eval_interval))
 
     first_step, episode = counters["step"] + 1, counters["episode"]
-    if first_step > int(cfg.total_steps):
-        raise ValueError(f"the run already holds {counters['step']} >= total_steps steps.")
     # A TorchRL collector of one step per batch, or (overlap=true) the env stepping in a
     # second process while this one makes the updates; the steps and updates are the same.
     steps = TrainingSteps(run, int(cfg.total_steps) - counters["step"], overlap=cfg.overlap)

@@ -228,6 +228,13 @@ def test_resume_continues_from_the_last_checkpoint(tmp_path):
     assert evals[900]["cumulative_corrections"] > corrections
     payload, _ = load_checkpoint(run_dir / "checkpoint.pt")
     assert payload["counters"]["step"] == 900
+    # a finished run is refused before its logs are touched: a refused command changes nothing
+    with stale_csv.open("a") as f:
+        f.write("901,99.0\n")
+    logs = {p: p.read_bytes() for p in run_dir.rglob("*.csv")}
+    proc = train(tmp_path / "hydra2", f"resume={run_dir}", "total_steps=900", check=False)
+    assert proc.returncode == INPUT_ERROR and "already holds 900" in proc.stderr
+    assert {p: p.read_bytes() for p in run_dir.rglob("*.csv")} == logs
 
 
 def test_resume_refuses_a_foreign_checkpoint(tmp_path):

@@ -539,3 +539,13 @@ def test_recipe_with_several_seeds_and_resume(tmp_path):
     assert proc.returncode != 0 and "refusing" in proc.stderr
     assert load_checkpoint(tmp_path / "checkpoint.pt")[0]["step"] == 450
     assert log_lines(tmp_path) == lines
+
+    # A finished run is refused before its logs are touched (the rows past its last
+    # checkpoint too: a refused command changes nothing).
+    (tmp_path / "config.yaml").write_text(config.replace("seed: 5", "seed: 3"))
+    with index_csv.open("a") as f:
+        f.write("451,99.0\n")
+    lines = log_lines(tmp_path)
+    proc = train_seeds(tmp_path / "hydra3", f"resume={tmp_path}", "total_steps=450", check=False)
+    assert proc.returncode != 0 and "already holds 450" in proc.stderr
+    assert log_lines(tmp_path) == lines
