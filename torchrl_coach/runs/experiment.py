@@ -57,8 +57,15 @@ def check_recipe_method(method: str) -> str:
     return name
 
 
-def _error_magnitude(value: Any) -> float | list[float]:
-    return settings.error_magnitude(value)
+def updater_settings(cfg: DictConfig) -> dict[str, Any]:
+    """The config's settings of a COACH updater, one run's or many runs' (the same keys)."""
+    return {
+        "error_magnitude": settings.error_magnitude(cfg.error_magnitude),
+        "buffer_sampling_rate": int(cfg.buffer_sampling_rate),
+        "policy_lr": float(cfg.policy_lr),
+        "human_model_lr": float(cfg.human_model_lr),
+        "human_model_feedback": str(cfg.get("human_model_feedback", "continuous")),
+    }
 
 
 def _checked(problems: list[str], check: Any, *args: Any) -> Any:
@@ -263,12 +270,8 @@ def build_run(
         policy=policy,
         human_model=human_model,
         buffer=buffer,
-        error_magnitude=_error_magnitude(cfg.error_magnitude),
         action_spec=env.action_spec,
-        buffer_sampling_rate=int(cfg.buffer_sampling_rate),
-        policy_lr=float(cfg.policy_lr),
-        human_model_lr=float(cfg.human_model_lr),
-        human_model_feedback=str(cfg.get("human_model_feedback", "continuous")),
+        **updater_settings(cfg),
     )
     return Run(
         env=env,

@@ -52,11 +52,11 @@ from torchrl_coach.modules.models import make_human_model, make_policy
 from torchrl_coach.runs.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from torchrl_coach.runs.experiment import (
     EVAL_SEED_OFFSET,
-    _error_magnitude,
     env_kwargs,
     make_base_env,
     make_simulated_teacher,
     run_meta,
+    updater_settings,
     validate_config,
 )
 from torchrl_coach.teachers.simulated import SimulatedTeacher
@@ -137,12 +137,8 @@ def build_vectorized_run(cfg: DictConfig) -> VectorizedRun:
         policies=policies,
         human_models=human_models or None,
         buffer=buffer,
-        error_magnitude=_error_magnitude(cfg.error_magnitude),
         action_spec=action_spec,
-        buffer_sampling_rate=int(cfg.buffer_sampling_rate),
-        policy_lr=float(cfg.policy_lr),
-        human_model_lr=float(cfg.human_model_lr),
-        human_model_feedback=str(cfg.get("human_model_feedback", "continuous")),
+        **updater_settings(cfg),
     )
     return VectorizedRun(
         seeds=seeds,
