@@ -3,7 +3,8 @@
     python recipes/robustness.py results/grid/robustness --out results/robustness
 
 Reads the grid cells that ``configs/experiment/robustness.yaml`` published (each cell's
-``<cell>.yaml`` and ``<cell>_seeds.csv``, torchrl_coach/runs/grid.py) under the given folders,
+``<cell>.yaml`` and ``<cell>_seeds.csv``, torchrl_coach/runs/grid.py) under the given folders
+(or named by their ``<cell>.yaml``, e.g. a noiseless cell of chapter 5's grid as level 0),
 groups their seeds by task, method, noise model, level and training length, and writes:
 
 * ``<out>.csv``: per group, the mean over seeds of each seed's mean success over all its
@@ -70,7 +71,10 @@ def read_seeds(folders: list[Path]) -> dict[tuple, dict[int, dict[str, float]]]:
     """``{(task, method, model, level, total_steps): {seed: values}}`` from published cells."""
     groups: dict[tuple, dict[int, dict[str, float]]] = defaultdict(dict)
     for folder in folders:
-        for settings in sorted(folder.rglob("*.yaml")):
+        # a folder is searched; a cell's own file names that cell alone (a noiseless cell of
+        # another grid as level 0, beside cells of other settings in its folder)
+        cells = [folder] if folder.suffix == ".yaml" else sorted(folder.rglob("*.yaml"))
+        for settings in cells:
             table = settings.with_name(settings.name[: -len(".yaml")] + "_seeds.csv")
             if not table.is_file():
                 continue
@@ -179,7 +183,12 @@ def draw(rows: list[dict], out: Path) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("folders", nargs="+", type=Path, help="published grid cells (searched)")
+    parser.add_argument(
+        "folders",
+        nargs="+",
+        type=Path,
+        help="published grid cells: folders (searched) or <cell>.yaml",
+    )
     parser.add_argument("--out", type=Path, required=True, help="prefix of the files written")
     parser.add_argument("--resamples", type=int, default=10000)
     parser.add_argument("--seed", type=int, default=0, help="seed of the bootstrap resampling")

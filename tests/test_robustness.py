@@ -115,6 +115,21 @@ def test_the_summary_groups_seeds_by_method_model_and_level(tmp_path):
         read_seeds([tmp_path])
 
 
+def test_a_cell_named_by_its_file_is_read_alone(tmp_path):
+    # a noiseless cell of another grid as level 0, beside a cell of other settings whose
+    # seeds would clash with it if its folder were searched
+    grid = tmp_path / "grid" / "bd_coach"
+    write_cell(grid, "e0.1", "bd_coach", {}, {0: [1.0, 1.0]})
+    write_cell(grid, "e1.0", "bd_coach", {}, {0: [0.0, 0.0]})
+    with pytest.raises(ValueError, match="appears in two cells"):
+        read_seeds([tmp_path / "grid"])
+    study = tmp_path / "study"
+    write_cell(study, "sf0.3", "bd_coach", {"sign_flip": 0.3}, {0: [0.5, 0.5]})
+    groups = read_seeds([study, grid / "e0.1.yaml"])
+    assert groups["plate-slide", "bd_coach", "sign_flip", 0.0, 2000][0]["all"] == 1.0
+    assert groups["plate-slide", "bd_coach", "sign_flip", 0.3, 2000][0]["all"] == 0.5
+
+
 def test_a_tiny_study_through_the_recipe(tmp_path):
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "osmesa")}
     train = [
