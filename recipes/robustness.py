@@ -165,7 +165,9 @@ def draw(rows: list[dict], out: Path) -> None:
                         for r in points
                     ],
                 ]
-                label = f"{LABEL.get(method, method)} ({points[0]['seeds']} seeds)"
+                counts = sorted({r["seeds"] for r in points})  # a level-0 cell may have more
+                seeds = "-".join(str(c) for c in (counts[0], counts[-1])[: len(counts)])
+                label = f"{LABEL.get(method, method)} ({seeds} seeds)"
                 ax.errorbar(
                     x, y, yerr=err, ls=STYLE.get(method, "-"), color=colour[method], marker="o",
                     capsize=3, label=label,
