@@ -4,7 +4,8 @@
 
 Reads the grid cells that ``configs/experiment/robustness.yaml`` published (each cell's
 ``<cell>.yaml`` and ``<cell>_seeds.csv``, torchrl_coach/runs/grid.py) under the given folders
-(or named by their ``<cell>.yaml``, e.g. a noiseless cell of chapter 5's grid as level 0),
+(or named by their ``<cell>_seeds.csv``, as ``compare.py --grid`` takes them: e.g. a noiseless
+cell of chapter 5's grid as level 0),
 groups their seeds by task, method, noise model, level and training length, and writes:
 
 * ``<out>.csv``: per group, the mean over seeds of each seed's mean success over all its
@@ -35,7 +36,11 @@ import torch  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 from plot import LABEL, STYLE, finish_panel, save_with_figure_legend  # noqa: E402
 
-from torchrl_coach.runs.results import bootstrap_interval  # noqa: E402
+from torchrl_coach.runs.results import (  # noqa: E402
+    bootstrap_interval,
+    cell_file,
+    published_cells,
+)
 
 #: The noise models the study sweeps, in the figure's column order, with their axis labels.
 MODELS = {
@@ -70,43 +75,37 @@ def cell_noise_active(cfg) -> bool:
 def read_seeds(folders: list[Path]) -> dict[tuple, dict[int, dict[str, float]]]:
     """``{(task, method, model, level, total_steps): {seed: values}}`` from published cells."""
     groups: dict[tuple, dict[int, dict[str, float]]] = defaultdict(dict)
-    for folder in folders:
-        # a folder is searched; a cell's own file names that cell alone (a noiseless cell of
-        # another grid as level 0, beside cells of other settings in its folder)
-        cells = [folder] if folder.suffix == ".yaml" else sorted(folder.rglob("*.yaml"))
-        for settings in cells:
-            table = settings.with_name(settings.name[: -len(".yaml")] + "_seeds.csv")
-            if not table.is_file():
-                continue
-            cfg = OmegaConf.load(settings)
-            per_seed: dict[int, list[dict[str, str]]] = defaultdict(list)
-            with table.open(newline="") as f:
-                for row in csv.DictReader(f):
-                    per_seed[int(row["seed"])].append(row)
-            for seed, rows in per_seed.items():
-                rows.sort(key=lambda r: int(r["step"]))
-                success = [float(r["success_rate"]) for r in rows]
-                last = rows[-1]
-                corrections = float(last["cumulative_corrections"])
-                # not logged without noise (none wrong), nor by cells published before the
-                # column existed (unknown)
-                wrong = last.get("teacher_wrong_correction_steps")
-                wrong = (
-                    (0.0 if not cell_noise_active(cfg) else math.nan) if not wrong else float(wrong)
-                )
-                values = {
-                    "all": sum(success) / len(success),
-                    "final": success[-1],
-                    "corrections": corrections,
-                    "wrong_share": wrong / corrections if corrections else math.nan,
-                    "step": int(last["step"]),
-                }
-                task, method = str(cfg.env.name).replace("_", "-"), str(cfg.method.name)
-                for model, level in cell_noise(cfg):
-                    key = (task, method, model, level, int(cfg.total_steps))
-                    if seed in groups[key]:
-                        raise ValueError(f"seed {seed} of {key} appears in two cells ({settings})")
-                    groups[key][seed] = values
+    # a folder is searched; a cell's own <cell>_seeds.csv names that cell alone (a noiseless
+    # cell of another grid as level 0, beside cells of other settings in its folder)
+    for table in published_cells(folders):
+        settings = cell_file(table, ".yaml")
+        cfg = OmegaConf.load(settings)
+        per_seed: dict[int, list[dict[str, str]]] = defaultdict(list)
+        with table.open(newline="") as f:
+            for row in csv.DictReader(f):
+                per_seed[int(row["seed"])].append(row)
+        for seed, rows in per_seed.items():
+            rows.sort(key=lambda r: int(r["step"]))
+            success = [float(r["success_rate"]) for r in rows]
+            last = rows[-1]
+            corrections = float(last["cumulative_corrections"])
+            # not logged without noise (none wrong), nor by cells published before the
+            # column existed (unknown)
+            wrong = last.get("teacher_wrong_correction_steps")
+            wrong = (0.0 if not cell_noise_active(cfg) else math.nan) if not wrong else float(wrong)
+            values = {
+                "all": sum(success) / len(success),
+                "final": success[-1],
+                "corrections": corrections,
+                "wrong_share": wrong / corrections if corrections else math.nan,
+                "step": int(last["step"]),
+            }
+            task, method = str(cfg.env.name).replace("_", "-"), str(cfg.method.name)
+            for model, level in cell_noise(cfg):
+                key = (task, method, model, level, int(cfg.total_steps))
+                if seed in groups[key]:
+                    raise ValueError(f"seed {seed} of {key} appears in two cells ({settings})")
+                groups[key][seed] = values
     return groups
 
 
@@ -165,8 +164,8 @@ def draw(rows: list[dict], out: Path) -> None:
                         for r in points
                     ],
                 ]
-                counts = sorted({r["seeds"] for r in points})  # a level-0 cell may have more
-                seeds = "-".join(str(c) for c in (counts[0], counts[-1])[: len(counts)])
+                low, high = min(r["seeds"] for r in points), max(r["seeds"] for r in points)
+                seeds = f"{low}" if low == high else f"{low}-{high}"  # a level-0 cell may have more
                 label = f"{LABEL.get(method, method)} ({seeds} seeds)"
                 ax.errorbar(
                     x, y, yerr=err, ls=STYLE.get(method, "-"), color=colour[method], marker="o",
@@ -189,7 +188,7 @@ def main() -> None:
         "folders",
         nargs="+",
         type=Path,
-        help="published grid cells: folders (searched) or <cell>.yaml",
+        help="published grid cells: folders (searched) or <cell>_seeds.csv",
     )
     parser.add_argument("--out", type=Path, required=True, help="prefix of the files written")
     parser.add_argument("--resamples", type=int, default=10000)

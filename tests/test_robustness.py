@@ -125,7 +125,7 @@ def test_a_cell_named_by_its_file_is_read_alone(tmp_path):
         read_seeds([tmp_path / "grid"])
     study = tmp_path / "study"
     write_cell(study, "sf0.3", "bd_coach", {"sign_flip": 0.3}, {0: [0.5, 0.5]})
-    groups = read_seeds([study, grid / "e0.1.yaml"])
+    groups = read_seeds([study, grid / "e0.1_seeds.csv"])
     assert groups["plate-slide", "bd_coach", "sign_flip", 0.0, 2000][0]["all"] == 1.0
     assert groups["plate-slide", "bd_coach", "sign_flip", 0.3, 2000][0]["all"] == 0.5
 

@@ -289,7 +289,7 @@ def write_final(runs: list[Run], path: Path) -> list[dict[str, str]]:
 SeedCurve = list[tuple[int, float, float]]
 
 
-def _published_cells(roots: list[Path]) -> Iterator[Path]:
+def published_cells(roots: list[Path]) -> Iterator[Path]:
     """Each grid cell's ``<cell>_seeds.csv`` under ``roots`` (a root may be one such file)."""
     for root in roots:
         if root.is_file() and not root.name.endswith("_seeds.csv"):
@@ -297,7 +297,7 @@ def _published_cells(roots: list[Path]) -> Iterator[Path]:
         yield from [root] if root.is_file() else sorted(root.rglob("*_seeds.csv"))
 
 
-def _beside(seeds_csv: Path, suffix: str) -> Path:
+def cell_file(seeds_csv: Path, suffix: str) -> Path:
     """The cell's file with ``suffix`` beside its ``<cell>_seeds.csv``."""
     return seeds_csv.with_name(seeds_csv.name[: -len("_seeds.csv")] + suffix)
 
@@ -313,8 +313,8 @@ def published_seed_curves(roots: list[Path]) -> dict[Group, list[SeedCurve]]:
     are) make one group of all their seeds.
     """
     out: dict[Group, list[SeedCurve]] = defaultdict(list)
-    for seeds_csv in _published_cells(roots):
-        final_csv = _beside(seeds_csv, "_final.csv")
+    for seeds_csv in published_cells(roots):
+        final_csv = cell_file(seeds_csv, "_final.csv")
         with final_csv.open(newline="") as f:
             final = next(csv.DictReader(f))
         group = Group(final["task"], final["method"], final["condition"])
@@ -341,8 +341,8 @@ def published_curves(roots: list[Path], curve: str) -> dict[Group, list[tuple]]:
     are pooled: the mean weighted by seeds, the standard deviation of all their seeds together.
     """
     sums: dict[Group, dict[int, list[float]]] = defaultdict(lambda: defaultdict(lambda: [0.0] * 3))
-    for seeds_csv in _published_cells(roots):
-        with _beside(seeds_csv, ".csv").open(newline="") as f:
+    for seeds_csv in published_cells(roots):
+        with cell_file(seeds_csv, ".csv").open(newline="") as f:
             for row in csv.DictReader(f):
                 if row["curve"] != curve:
                     continue
