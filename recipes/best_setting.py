@@ -17,10 +17,7 @@ import argparse
 import csv
 import math
 import sys
-import zlib
 from pathlib import Path
-
-import torch
 
 from torchrl_coach.runs.best_setting import (
     CANDIDATES,
@@ -30,6 +27,7 @@ from torchrl_coach.runs.best_setting import (
     read_cells,
     score_difference,
 )
+from torchrl_coach.runs.results import resampling_stream
 
 COLUMNS = [
     "method", "error_magnitude", "buffer_size", "rank", *(f"success_{t}" for t in TASKS),
@@ -67,7 +65,7 @@ def main() -> None:
     rows = []
     for choice in choices:
         # the stream depends on the method alone: adding cells of another does not move it
-        g = torch.Generator().manual_seed(zlib.crc32(f"{args.seed}|{choice.method}".encode()))
+        g = resampling_stream(args.seed, choice.method)
         for rank, c in enumerate(choice.ranked, 1):
             diff = None if c is choice.best else score_difference(c, choice.best, args.resamples, g)
             rows.append(

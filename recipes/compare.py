@@ -40,7 +40,6 @@ import argparse
 import csv
 import itertools
 import math
-import zlib
 from collections import defaultdict
 from pathlib import Path
 
@@ -62,6 +61,7 @@ from torchrl_coach.runs.results import (  # noqa: E402
     group_of,
     published_curves,
     published_seed_curves,
+    resampling_stream,
     run_config,
     scalars,
     taught_success_curve,
@@ -105,8 +105,7 @@ def first_reach(curve: list[tuple[int, float, float]], threshold: float):
 def stream(seed: int, *groups: Group) -> torch.Generator:
     """The resampling stream of one group (or one pair of groups), from ``--seed`` and the
     groups' names alone: a group's intervals stay the same when other groups are added."""
-    key = "|".join(f"{g.task}/{g.method}/{g.condition}" for g in groups)
-    return torch.Generator().manual_seed(zlib.crc32(f"{seed}|{key}".encode()))
+    return resampling_stream(seed, "|".join(f"{g.task}/{g.method}/{g.condition}" for g in groups))
 
 
 def _setting_names(condition: str) -> set[str]:

@@ -14,6 +14,11 @@ groups their seeds by task, method, noise model, level and training length, and 
   the last evaluation, and the share of them the noise made wrong (a dimension whose sign
   differs from the noiseless ``a* - a``, torchrl_coach/teachers/noise.py);
 * ``<out>_seeds.csv``: the same per seed;
+* ``<out>_differences.csv``: noisy minus noiseless (each level against the same method's
+  level 0) and method A minus method B at each level, in each seed's mean success over all
+  evaluations and in corrections at the last evaluation, with 95 % bootstrap intervals (each
+  group's seeds resampled on their own, from a stream named by the two groups, so that an
+  interval does not move as cells are added);
 * ``<out>.png/.pdf``: mean success over all evaluations against the level, one panel per
   task and noise model, one line per method, the bootstrap intervals as error bars.
 
@@ -37,9 +42,11 @@ from omegaconf import OmegaConf  # noqa: E402
 from plot import LABEL, STYLE, finish_panel, save_with_figure_legend  # noqa: E402
 
 from torchrl_coach.runs.results import (  # noqa: E402
+    bootstrap_difference,
     bootstrap_interval,
     cell_file,
     published_cells,
+    resampling_stream,
 )
 
 #: The noise models the study sweeps, in the figure's column order, with their axis labels.
@@ -136,6 +143,88 @@ def summarize(groups, resamples: int, seed: int) -> list[dict]:
     return rows
 
 
+#: Methods in the order a difference names them ("BD-COACH minus D-COACH", ...).
+METHOD_ORDER = ("bd_coach", "d_coach", "coach", "hg_dagger")
+DIFFERENCE_COLUMNS = [
+    "task", "noise", "level", "total_steps", "difference", "a_method", "a_level", "b_method",
+    "b_level", "a_seeds", "b_seeds", "success_all_evals_difference", "success_all_evals_low",
+    "success_all_evals_high", "corrections_difference", "corrections_low", "corrections_high",
+]  # fmt: skip
+
+
+def _order(method: str) -> tuple[int, str]:
+    return (METHOD_ORDER.index(method) if method in METHOD_ORDER else len(METHOD_ORDER), method)
+
+
+def differences(groups, resamples: int, seed: int) -> list[dict]:
+    """Noisy minus noiseless for every level of every method, and A minus B for every two
+    methods at the same level (``METHOD_ORDER`` says which is A)."""
+    pairs = []
+    for key in sorted(groups):
+        task, method, model, level, total = key
+        base = (task, method, model, 0.0, total)
+        if level > 0 and base in groups:
+            pairs.append((f"{model}={level:g} minus none", key, base))
+    noiseless_done = set()
+    for (task, model, level, total), methods in _methods_by_level(groups).items():
+        if level == 0:  # the noiseless cells are every model's level 0: compare them once
+            if (task, total) in noiseless_done:
+                continue
+            noiseless_done.add((task, total))
+        ordered = sorted(methods, key=_order)
+        for i, a in enumerate(ordered):
+            for b in ordered[i + 1 :]:
+                pairs.append(
+                    (
+                        f"{a} minus {b}",
+                        (task, a, model, level, total),
+                        (task, b, model, level, total),
+                    )
+                )
+    rows = []
+    for what, a, b in pairs:
+        task, _, model, level, total = a
+        row = {
+            "task": task, "noise": model if level > 0 else "none", "level": level,
+            "total_steps": total, "difference": what, "a_method": a[1], "a_level": a[3], "b_method": b[1],
+            "b_level": b[3], "a_seeds": len(groups[a]), "b_seeds": len(groups[b]),
+        }  # fmt: skip
+        g = resampling_stream(seed, f"{_name(a)}|{_name(b)}")
+        for label, value in (("success_all_evals", "all"), ("corrections", "corrections")):
+            d, lo, hi = bootstrap_difference(
+                [v[value] for v in groups[a].values()],
+                [v[value] for v in groups[b].values()],
+                resamples,
+                g,
+            )
+            row.update({f"{label}_difference": d, f"{label}_low": lo, f"{label}_high": hi})
+        rows.append(row)
+    return rows
+
+
+def _name(key: tuple) -> str:
+    """A group's name for its resampling stream; level 0 is every model's noiseless cell."""
+    task, method, model, level, total = key
+    return f"{task}/{method}/{model if level > 0 else 'none'}/{level:g}/{total}"
+
+
+def _methods_by_level(groups) -> dict[tuple, set[str]]:
+    """``{(task, model, level, total_steps): methods}`` of the groups."""
+    out: dict[tuple, set[str]] = defaultdict(set)
+    for task, method, model, level, total in groups:
+        out[task, model, level, total].add(method)
+    return out
+
+
+def _write(path: Path, columns: list[str], rows: list[dict]) -> None:
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=columns)
+        writer.writeheader()
+        writer.writerows(
+            {k: (f"{v:.4f}" if isinstance(v, float) else v) for k, v in r.items()} for r in rows
+        )
+
+
 def draw(rows: list[dict], out: Path) -> None:
     models = [m for m in MODELS if any(r["noise"] == m and r["level"] > 0 for r in rows)]
     tasks = sorted({r["task"] for r in rows})
@@ -201,12 +290,12 @@ def main() -> None:
         raise SystemExit(f"error: no published robustness cells under {args.folders}")
     rows = summarize(groups, args.resamples, args.seed)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    with args.out.with_name(args.out.name + ".csv").open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=COLUMNS)
-        writer.writeheader()
-        writer.writerows(
-            {k: (f"{v:.4f}" if isinstance(v, float) else v) for k, v in r.items()} for r in rows
-        )
+    _write(args.out.with_name(args.out.name + ".csv"), COLUMNS, rows)
+    _write(
+        args.out.with_name(args.out.name + "_differences.csv"),
+        DIFFERENCE_COLUMNS,
+        differences(groups, args.resamples, args.seed),
+    )
     with args.out.with_name(args.out.name + "_seeds.csv").open("w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(

@@ -16,7 +16,7 @@ from torchrl_coach.runs.experiment import config_problems
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "recipes"))
-from robustness import read_seeds, summarize  # noqa: E402
+from robustness import differences, read_seeds, summarize  # noqa: E402
 
 
 def compose_study(*overrides: str):
@@ -113,6 +113,46 @@ def test_the_summary_groups_seeds_by_method_model_and_level(tmp_path):
     write_cell(cells / "hg_dagger", "again", "hg_dagger", {}, {1: [0.0, 0.0]})
     with pytest.raises(ValueError, match="seed 1 of .* appears in two cells"):
         read_seeds([tmp_path])
+
+
+def test_differences_against_the_noiseless_level_and_between_methods(tmp_path):
+    cells = tmp_path / "robustness" / "plate-slide"
+    # seeds' means over all evaluations: BD-COACH 0.5, 1.0, 0.0 without noise, 0.25 at p = 0.2
+    write_cell(cells / "bd_coach", "sf0", "bd_coach", {}, {0: [0, 1], 1: [1, 1], 2: [0, 0]})
+    write_cell(cells / "bd_coach", "sf0.2", "bd_coach", {"sign_flip": 0.2}, {0: [0.0, 0.5]})
+    write_cell(cells / "bd_coach", "dir30", "bd_coach", {"direction_deg": 30.0}, {0: [0, 0]})
+    write_cell(cells / "d_coach", "sf0", "d_coach", {}, {0: [1.0, 1.0], 1: [0.0, 1.0]})
+    write_cell(cells / "d_coach", "sf0.2", "d_coach", {"sign_flip": 0.2}, {0: [1.0, 0.0]})
+
+    def table():
+        rows = differences(read_seeds([tmp_path]), 2000, 0)
+        return {(r["a_method"], r["noise"], r["level"], r["difference"]): r for r in rows}
+
+    rows = table()
+    bd = rows["bd_coach", "sign_flip", 0.2, "sign_flip=0.2 minus none"]
+    assert (bd["a_method"], bd["b_method"], bd["a_seeds"], bd["b_seeds"]) == (
+        "bd_coach", "bd_coach", 1, 3,
+    )  # fmt: skip
+    assert bd["success_all_evals_difference"] == pytest.approx(0.25 - 0.5)
+    # the noiseless seeds resampled: 0.25 minus a mean of three draws from {0.5, 1, 0}
+    assert -0.75 <= bd["success_all_evals_low"] < -0.25 < bd["success_all_evals_high"] <= 0.25
+    assert bd["corrections_difference"] == 0.0  # 100 per evaluation in every cell
+    d = rows["d_coach", "sign_flip", 0.2, "sign_flip=0.2 minus none"]
+    assert d["success_all_evals_difference"] == pytest.approx(0.5 - 0.75)
+    between = rows["bd_coach", "sign_flip", 0.2, "bd_coach minus d_coach"]
+    assert between["success_all_evals_difference"] == 0.25 - 0.5
+    assert between["success_all_evals_low"] == between["success_all_evals_high"] == -0.25
+    # the noiseless cells are compared once, whatever models are swept beside them
+    noiseless = [k for k in rows if k[3] == "bd_coach minus d_coach" and k[2] == 0.0]
+    assert noiseless == [("bd_coach", "none", 0.0, "bd_coach minus d_coach")]
+    assert rows[noiseless[0]]["success_all_evals_difference"] == pytest.approx(0.5 - 0.75)
+    assert ("bd_coach", "direction_deg", 30.0, "bd_coach minus d_coach") not in rows
+    # a pair's interval comes from its own stream: adding cells does not move it
+    write_cell(cells / "hg_dagger", "sf0", "hg_dagger", {}, {0: [1.0, 0.0]})
+    again = table()
+    assert again["d_coach", "sign_flip", 0.2, "sign_flip=0.2 minus none"] == d
+    assert again["bd_coach", "sign_flip", 0.2, "sign_flip=0.2 minus none"] == bd
+    assert again["bd_coach", "none", 0.0, "bd_coach minus hg_dagger"]["b_seeds"] == 1
 
 
 def test_a_cell_named_by_its_file_is_read_alone(tmp_path):

@@ -12,6 +12,7 @@ import bisect
 import csv
 import functools
 import math
+import zlib
 from collections import defaultdict
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -146,6 +147,12 @@ def group_of(run: Run) -> Group:
         parts.append(f"noise {noise}")
     condition = ", ".join(parts)
     return Group(str(cfg.env.name), str(cfg.method.name), condition)
+
+
+def resampling_stream(seed: int, key: str) -> torch.Generator:
+    """The bootstrap's random stream for the sample(s) named ``key``, from ``seed`` and that
+    name alone: an interval stays the same when other samples are added to a table."""
+    return torch.Generator().manual_seed(zlib.crc32(f"{seed}|{key}".encode()))
 
 
 def bootstrap_interval(
