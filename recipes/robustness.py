@@ -156,37 +156,33 @@ def _order(method: str) -> tuple[int, str]:
     return (METHOD_ORDER.index(method) if method in METHOD_ORDER else len(METHOD_ORDER), method)
 
 
+def _noise(key: tuple) -> str:
+    """A group's noise model, ``"none"`` at level 0 (every model's noiseless cell)."""
+    return key[2] if key[3] > 0 else "none"
+
+
 def differences(groups, resamples: int, seed: int) -> list[dict]:
     """Noisy minus noiseless for every level of every method, and A minus B for every two
     methods at the same level (``METHOD_ORDER`` says which is A)."""
     pairs = []
+    # {(task, noise, level, total_steps): {method: group}}: the noiseless cells, every model's
+    # level 0, fall into one entry, so that two methods' noiseless cells are compared once
+    by_level: dict[tuple, dict[str, tuple]] = defaultdict(dict)
     for key in sorted(groups):
         task, method, model, level, total = key
+        by_level[task, _noise(key), level, total].setdefault(method, key)
         base = (task, method, model, 0.0, total)
         if level > 0 and base in groups:
             pairs.append((f"{model}={level:g} minus none", key, base))
-    noiseless_done = set()
-    for (task, model, level, total), methods in _methods_by_level(groups).items():
-        if level == 0:  # the noiseless cells are every model's level 0: compare them once
-            if (task, total) in noiseless_done:
-                continue
-            noiseless_done.add((task, total))
+    for methods in by_level.values():
         ordered = sorted(methods, key=_order)
         for i, a in enumerate(ordered):
-            for b in ordered[i + 1 :]:
-                pairs.append(
-                    (
-                        f"{a} minus {b}",
-                        (task, a, model, level, total),
-                        (task, b, model, level, total),
-                    )
-                )
+            pairs.extend((f"{a} minus {b}", methods[a], methods[b]) for b in ordered[i + 1 :])
     rows = []
     for what, a, b in pairs:
-        task, _, model, level, total = a
         row = {
-            "task": task, "noise": model if level > 0 else "none", "level": level,
-            "total_steps": total, "difference": what, "a_method": a[1], "a_level": a[3], "b_method": b[1],
+            "task": a[0], "noise": _noise(a), "level": a[3], "total_steps": a[4],
+            "difference": what, "a_method": a[1], "a_level": a[3], "b_method": b[1],
             "b_level": b[3], "a_seeds": len(groups[a]), "b_seeds": len(groups[b]),
         }  # fmt: skip
         g = resampling_stream(seed, f"{_name(a)}|{_name(b)}")
@@ -203,17 +199,9 @@ def differences(groups, resamples: int, seed: int) -> list[dict]:
 
 
 def _name(key: tuple) -> str:
-    """A group's name for its resampling stream; level 0 is every model's noiseless cell."""
-    task, method, model, level, total = key
-    return f"{task}/{method}/{model if level > 0 else 'none'}/{level:g}/{total}"
-
-
-def _methods_by_level(groups) -> dict[tuple, set[str]]:
-    """``{(task, model, level, total_steps): methods}`` of the groups."""
-    out: dict[tuple, set[str]] = defaultdict(set)
-    for task, method, model, level, total in groups:
-        out[task, model, level, total].add(method)
-    return out
+    """A group's name for its resampling stream."""
+    task, method, _, level, total = key
+    return f"{task}/{method}/{_noise(key)}/{level:g}/{total}"
 
 
 def _write(path: Path, columns: list[str], rows: list[dict]) -> None:
