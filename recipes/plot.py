@@ -159,15 +159,24 @@ def draw(
         save_figure(fig, path)
 
 
-def finish_panel(ax, task: str, xlabel: str, ylabel: str, legend: str = "inside") -> None:
+def finish_panel(
+    ax,
+    task: str,
+    xlabel: str,
+    ylabel: str,
+    legend: str = "inside",
+    ylim: tuple[float, float] | None = (-3, 103),
+) -> None:
     """Title, axes, grid and legend of one task's panel (percent scale).
 
     ``legend``: ``"inside"`` the axes; ``"below"`` them, for panels whose curves cross the
     whole plot, where any place inside it hides some point; ``"none"`` where the caller draws
-    one legend for the whole figure.
+    one legend for the whole figure. ``ylim=None`` leaves the scale to the data (differences,
+    whose few points would vanish on the 0-100 scale).
     """
     ax.set_title(task)
-    ax.set_ylim(-3, 103)  # every figure plots percentages: one scale for every panel
+    if ylim is not None:
+        ax.set_ylim(*ylim)  # percentages: one scale for every panel
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.grid(alpha=0.3)

@@ -20,7 +20,10 @@ groups their seeds by task, method, noise model, level and training length, and 
   group's seeds resampled on their own, from a stream named by the two groups, so that an
   interval does not move as cells are added);
 * ``<out>.png/.pdf``: mean success over all evaluations against the level, one panel per
-  task and noise model, one line per method, the bootstrap intervals as error bars.
+  task and noise model, one line per method, the bootstrap intervals as error bars;
+* ``<out>_differences.png/.pdf`` (where some method has its noiseless cell): noisy minus
+  noiseless in points of that success, on a scale fitted to the differences, with their
+  intervals: the losses that the 0-100 scale of the first figure hides.
 
 A cell with no noise is the level-0 point of every noise model.
 """
@@ -259,6 +262,59 @@ def draw(rows: list[dict], out: Path) -> None:
     save_with_figure_legend(fig, axes, out, columns=min(len(colour), 4))
 
 
+def draw_differences(rows: list[dict], out: Path) -> list[dict]:
+    """Noisy minus noiseless against the level (the ``"<model>=<level> minus none"`` rows of
+    :func:`differences`), in points, one panel per task and noise model, one line per method
+    from 0 at level 0. Returns the series drawn; draws nothing where no row is such a pair."""
+    rows = [r for r in rows if r["difference"].endswith(" minus none")]
+    if not rows:
+        return []
+    models = [m for m in MODELS if any(r["noise"] == m for r in rows)]
+    tasks = sorted({r["task"] for r in rows})
+    colour = {m: f"C{i % 10}" for i, m in enumerate(sorted({r["a_method"] for r in rows}))}
+    fig, axes = plt.subplots(
+        len(tasks), len(models), figsize=(4.2 * len(models), 3.4 * len(tasks)), squeeze=False
+    )
+    drawn = []
+    for i, task in enumerate(tasks):
+        for j, model in enumerate(models):
+            ax = axes[i][j]
+            ax.axhline(0.0, color="0.4", lw=0.8)
+            mine = [r for r in rows if r["task"] == task and r["noise"] == model]
+            for method in sorted({r["a_method"] for r in mine}, key=_order):
+                points = sorted(
+                    (r for r in mine if r["a_method"] == method), key=lambda r: r["level"]
+                )
+                x = [0.0] + [r["level"] for r in points]
+                y = [0.0] + [100 * r["success_all_evals_difference"] for r in points]
+                below = [0.0] + [
+                    100 * (r["success_all_evals_difference"] - r["success_all_evals_low"])
+                    for r in points
+                ]
+                above = [0.0] + [
+                    100 * (r["success_all_evals_high"] - r["success_all_evals_difference"])
+                    for r in points
+                ]
+                ax.errorbar(
+                    x, y, yerr=[below, above], ls=STYLE.get(method, "-"), color=colour[method],
+                    marker="o", capsize=3, label=LABEL.get(method, method),
+                )  # fmt: skip
+                drawn.append(
+                    {"task": task, "noise": model, "method": method, "level": x, "points": y}
+                )
+            steps = sorted({r["total_steps"] for r in mine})
+            finish_panel(
+                ax,
+                f"{task}, {'/'.join(map(str, steps))} steps",
+                MODELS[model],
+                "noisy minus noiseless (points)",
+                legend="none",
+                ylim=None,
+            )
+    save_with_figure_legend(fig, axes, out, columns=min(len(colour), 4))
+    return drawn
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument(
@@ -279,11 +335,8 @@ def main() -> None:
     rows = summarize(groups, args.resamples, args.seed)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     _write(args.out.with_name(args.out.name + ".csv"), COLUMNS, rows)
-    _write(
-        args.out.with_name(args.out.name + "_differences.csv"),
-        DIFFERENCE_COLUMNS,
-        differences(groups, args.resamples, args.seed),
-    )
+    pairs = differences(groups, args.resamples, args.seed)
+    _write(args.out.with_name(args.out.name + "_differences.csv"), DIFFERENCE_COLUMNS, pairs)
     with args.out.with_name(args.out.name + "_seeds.csv").open("w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(
@@ -315,6 +368,7 @@ def main() -> None:
                     ]
                 )
     draw(rows, args.out)
+    draw_differences(pairs, args.out.with_name(args.out.name + "_differences"))
     for r in rows:
         print(
             f"{r['task']:>22} {r['method']:>9} {r['noise']:>13}={r['level']:<5g} "

@@ -16,7 +16,7 @@ from torchrl_coach.runs.experiment import config_problems
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "recipes"))
-from robustness import differences, read_seeds, summarize  # noqa: E402
+from robustness import differences, draw_differences, read_seeds, summarize  # noqa: E402
 
 
 def compose_study(*overrides: str):
@@ -153,6 +153,16 @@ def test_differences_against_the_noiseless_level_and_between_methods(tmp_path):
     assert again["d_coach", "sign_flip", 0.2, "sign_flip=0.2 minus none"] == d
     assert again["bd_coach", "sign_flip", 0.2, "sign_flip=0.2 minus none"] == bd
     assert again["bd_coach", "none", 0.0, "bd_coach minus hg_dagger"]["b_seeds"] == 1
+    # the differences figure: one line per method and model, in points, from 0 at level 0
+    drawn = draw_differences(differences(read_seeds([tmp_path]), 2000, 0), tmp_path / "diff")
+    series = {(d["method"], d["noise"]): (d["level"], d["points"]) for d in drawn}
+    assert series["bd_coach", "sign_flip"] == ([0.0, 0.2], [0.0, pytest.approx(-25.0)])
+    assert series["bd_coach", "direction_deg"] == ([0.0, 30.0], [0.0, pytest.approx(-50.0)])
+    assert series["d_coach", "sign_flip"] == ([0.0, 0.2], [0.0, pytest.approx(-25.0)])
+    assert ("d_coach", "direction_deg") not in series  # D-COACH has no 30-degree cell
+    assert (tmp_path / "diff.png").stat().st_size > 1000
+    assert draw_differences([], tmp_path / "none") == []  # no noiseless cell: no figure
+    assert not (tmp_path / "none.png").exists()
 
 
 def test_a_cell_named_by_its_file_is_read_alone(tmp_path):
