@@ -35,6 +35,7 @@ def test_the_coach_cells_run_their_seeds_together_at_the_best_e_and_k(method):
     assert cfg.num_seeds == 5
     assert (cfg.error_magnitude, cfg.buffer_size) == (best.error_magnitude, best.buffer_size)
     assert cfg.buffer_size == {"bd_coach": 15000, "d_coach": 30000}[method]
+    assert cfg.error_magnitude == {"bd_coach": 1.0, "d_coach": 0.1}[method]
     # the swept value merges into the node: the other models stay off
     noise = OmegaConf.to_container(cfg.teacher.noise)
     assert noise == {

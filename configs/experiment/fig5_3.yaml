@@ -9,16 +9,15 @@
 # The best (e, K) per method: recipes/best_setting.py chooses it from the published cells of
 # Figures 5.1 and 5.2 (the thesis' rule, section 4.1.1: one combination per method; scored
 # by the mean success over all evaluations, averaged over seeds and tasks) and prints the
-# best.<method>.* overrides to run with. D-COACH's five candidates are all published, and the
-# rule chooses e = 0.1, K = 30000 (one evaluation episode of 9000 ahead of K = 15000,
-# docs/results.md "Figure 5.3"). BD-COACH's value is provisional, the thesis' middle values,
-# while its cells of Figures 5.1 / 5.2 are incomplete (the rule's ranking of them moves as they
-# come in); run with the printed overrides once both figures are complete.
+# best.<method>.* overrides to run with (docs/results.md "Figure 5.3"). D-COACH: e = 0.1,
+# K = 30000 (one evaluation episode of 9000 ahead of K = 15000). BD-COACH: e = 1, K = 15000
+# (0.986 over the three tasks); its two cells still missing (e = 0.1 with K = 3000 and 30000
+# on button-press-topdown) cannot overtake it even at 1.00 (0.970 and 0.978 at most).
 # error_magnitude / buffer_size follow the job's method through the interpolations below;
 # setting them on the command line overrides both.
 best:
   bd_coach:
-    error_magnitude: 0.1
+    error_magnitude: 1.0
     buffer_size: 15000
   d_coach:
     error_magnitude: 0.1
