@@ -98,9 +98,10 @@ def test_figure_configs_sweep_the_thesis_grid(figure):
             other_best = ["best.d_coach.error_magnitude=1.0", "best.d_coach.buffer_size=3000"]
             d_coach = compose("train", [f"+experiment={figure}", "method=d_coach", *other_best])
             bd_coach = compose("train", [f"+experiment={figure}", "method=bd_coach", *other_best])
-            assert (cfg.error_magnitude, cfg.buffer_size) == (0.1, 15000)
+            # the default method, BD-COACH, at its choice (docs/results.md "Figure 5.3")
+            assert (cfg.error_magnitude, cfg.buffer_size) == (1.0, 15000)
             assert (d_coach.error_magnitude, d_coach.buffer_size) == (1.0, 3000)
-            assert (bd_coach.error_magnitude, bd_coach.buffer_size) == (0.1, 15000)
+            assert (bd_coach.error_magnitude, bd_coach.buffer_size) == (1.0, 15000)
 
 
 def test_baselines_config_trains_figure_5_1s_e_0_1_cells_with_the_other_methods():
