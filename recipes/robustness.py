@@ -271,7 +271,8 @@ def draw_differences(rows: list[dict], out: Path) -> list[dict]:
         return []
     models = [m for m in MODELS if any(r["noise"] == m for r in rows)]
     tasks = sorted({r["task"] for r in rows})
-    colour = {m: f"C{i % 10}" for i, m in enumerate(sorted({r["a_method"] for r in rows}))}
+    # a method's colour by its place in METHOD_ORDER: the same in every task's figure
+    colour = {m: f"C{_order(m)[0] % 10}" for m in {r["a_method"] for r in rows}}
     fig, axes = plt.subplots(
         len(tasks), len(models), figsize=(4.2 * len(models), 3.4 * len(tasks)), squeeze=False
     )
