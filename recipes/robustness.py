@@ -34,6 +34,7 @@ import argparse
 import csv
 import math
 from collections import defaultdict
+from collections.abc import Callable
 from pathlib import Path
 
 import matplotlib
@@ -216,63 +217,22 @@ def _write(path: Path, columns: list[str], rows: list[dict]) -> None:
         )
 
 
-def draw(rows: list[dict], out: Path) -> None:
+def _draw_panels(
+    rows: list[dict],
+    out: Path,
+    method_key: str,
+    colour: dict[str, str],
+    series: Callable[[str, list[dict]], tuple[list, list, list, str]],
+    ylabel: str,
+    ylim: tuple[float, float] | None,
+    zero_line: bool = False,
+    order: Callable[[str], object] | None = None,
+) -> list[dict]:
+    """One panel per task and noise model, one errorbar line per method (``rows[method_key]``),
+    ``series(method, its rows by level)`` giving ``x, y, [below, above], label``; one legend
+    for the figure, methods drawn in ``sorted(..., key=order)``. Returns the series drawn."""
     models = [m for m in MODELS if any(r["noise"] == m and r["level"] > 0 for r in rows)]
     tasks = sorted({r["task"] for r in rows})
-    # one colour per method in every panel, so one legend serves the figure
-    colour = {m: f"C{i % 10}" for i, m in enumerate(sorted({r["method"] for r in rows}))}
-    fig, axes = plt.subplots(
-        len(tasks), len(models), figsize=(4.2 * len(models), 3.4 * len(tasks)), squeeze=False
-    )
-    for i, task in enumerate(tasks):
-        for j, model in enumerate(models):
-            ax = axes[i][j]
-            mine = [r for r in rows if r["task"] == task and r["noise"] == model]
-            for method in sorted({r["method"] for r in mine}):
-                points = sorted(
-                    (r for r in mine if r["method"] == method), key=lambda r: r["level"]
-                )
-                x = [r["level"] for r in points]
-                y = [100 * r["success_all_evals_mean"] for r in points]
-                err = [
-                    [
-                        100 * (r["success_all_evals_mean"] - r["success_all_evals_low"])
-                        for r in points
-                    ],
-                    [
-                        100 * (r["success_all_evals_high"] - r["success_all_evals_mean"])
-                        for r in points
-                    ],
-                ]
-                low, high = min(r["seeds"] for r in points), max(r["seeds"] for r in points)
-                seeds = f"{low}" if low == high else f"{low}-{high}"  # a level-0 cell may have more
-                label = f"{LABEL.get(method, method)} ({seeds} seeds)"
-                ax.errorbar(
-                    x, y, yerr=err, ls=STYLE.get(method, "-"), color=colour[method], marker="o",
-                    capsize=3, label=label,
-                )  # fmt: skip
-            steps = sorted({r["total_steps"] for r in mine})
-            finish_panel(
-                ax,
-                f"{task}, {'/'.join(map(str, steps))} steps",
-                MODELS[model],
-                "mean success over all evals (%)",
-                legend="none",
-            )
-    save_with_figure_legend(fig, axes, out, columns=min(len(colour), 4))
-
-
-def draw_differences(rows: list[dict], out: Path) -> list[dict]:
-    """Noisy minus noiseless against the level (the ``"<model>=<level> minus none"`` rows of
-    :func:`differences`), in points, one panel per task and noise model, one line per method
-    from 0 at level 0. Returns the series drawn; draws nothing where no row is such a pair."""
-    rows = [r for r in rows if r["difference"].endswith(" minus none")]
-    if not rows:
-        return []
-    models = [m for m in MODELS if any(r["noise"] == m for r in rows)]
-    tasks = sorted({r["task"] for r in rows})
-    # a method's colour by its place in METHOD_ORDER: the same in every task's figure
-    colour = {m: f"C{_order(m)[0] % 10}" for m in {r["a_method"] for r in rows}}
     fig, axes = plt.subplots(
         len(tasks), len(models), figsize=(4.2 * len(models), 3.4 * len(tasks)), squeeze=False
     )
@@ -280,25 +240,17 @@ def draw_differences(rows: list[dict], out: Path) -> list[dict]:
     for i, task in enumerate(tasks):
         for j, model in enumerate(models):
             ax = axes[i][j]
-            ax.axhline(0.0, color="0.4", lw=0.8)
+            if zero_line:
+                ax.axhline(0.0, color="0.4", lw=0.8)
             mine = [r for r in rows if r["task"] == task and r["noise"] == model]
-            for method in sorted({r["a_method"] for r in mine}, key=_order):
+            for method in sorted({r[method_key] for r in mine}, key=order):
                 points = sorted(
-                    (r for r in mine if r["a_method"] == method), key=lambda r: r["level"]
+                    (r for r in mine if r[method_key] == method), key=lambda r: r["level"]
                 )
-                x = [0.0] + [r["level"] for r in points]
-                y = [0.0] + [100 * r["success_all_evals_difference"] for r in points]
-                below = [0.0] + [
-                    100 * (r["success_all_evals_difference"] - r["success_all_evals_low"])
-                    for r in points
-                ]
-                above = [0.0] + [
-                    100 * (r["success_all_evals_high"] - r["success_all_evals_difference"])
-                    for r in points
-                ]
+                x, y, err, label = series(method, points)
                 ax.errorbar(
-                    x, y, yerr=[below, above], ls=STYLE.get(method, "-"), color=colour[method],
-                    marker="o", capsize=3, label=LABEL.get(method, method),
+                    x, y, yerr=err, ls=STYLE.get(method, "-"), color=colour[method], marker="o",
+                    capsize=3, label=label,
                 )  # fmt: skip
                 drawn.append(
                     {"task": task, "noise": model, "method": method, "level": x, "points": y}
@@ -308,12 +260,50 @@ def draw_differences(rows: list[dict], out: Path) -> list[dict]:
                 ax,
                 f"{task}, {'/'.join(map(str, steps))} steps",
                 MODELS[model],
-                "noisy minus noiseless (points)",
+                ylabel,
                 legend="none",
-                ylim=None,
+                ylim=ylim,
             )
     save_with_figure_legend(fig, axes, out, columns=min(len(colour), 4))
     return drawn
+
+
+def draw(rows: list[dict], out: Path) -> None:
+    # one colour per method in every panel, so one legend serves the figure
+    colour = {m: f"C{i % 10}" for i, m in enumerate(sorted({r["method"] for r in rows}))}
+
+    def series(method: str, points: list[dict]) -> tuple[list, list, list, str]:
+        mean = [r["success_all_evals_mean"] for r in points]
+        below = [100 * (m - r["success_all_evals_low"]) for m, r in zip(mean, points)]
+        above = [100 * (r["success_all_evals_high"] - m) for m, r in zip(mean, points)]
+        low, high = min(r["seeds"] for r in points), max(r["seeds"] for r in points)
+        seeds = f"{low}" if low == high else f"{low}-{high}"  # a level-0 cell may have more
+        label = f"{LABEL.get(method, method)} ({seeds} seeds)"
+        return [r["level"] for r in points], [100 * m for m in mean], [below, above], label
+
+    _draw_panels(rows, out, "method", colour, series, "mean success over all evals (%)", (-3, 103))
+
+
+def draw_differences(rows: list[dict], out: Path) -> list[dict]:
+    """Noisy minus noiseless against the level (the ``"<model>=<level> minus none"`` rows of
+    :func:`differences`), in points, one panel per task and noise model, one line per method
+    from 0 at level 0. Returns the series drawn; draws nothing where no row is such a pair."""
+    rows = [r for r in rows if r["difference"].endswith(" minus none")]
+    if not rows:
+        return []
+    # a method's colour by its place in METHOD_ORDER: the same in every task's figure
+    colour = {m: f"C{_order(m)[0] % 10}" for m in {r["a_method"] for r in rows}}
+
+    def series(method: str, points: list[dict]) -> tuple[list, list, list, str]:
+        d = [r["success_all_evals_difference"] for r in points]
+        below = [0.0] + [100 * (v - r["success_all_evals_low"]) for v, r in zip(d, points)]
+        above = [0.0] + [100 * (r["success_all_evals_high"] - v) for v, r in zip(d, points)]
+        x = [0.0] + [r["level"] for r in points]
+        return x, [0.0] + [100 * v for v in d], [below, above], LABEL.get(method, method)
+
+    return _draw_panels(
+        rows, out, "a_method", colour, series, "noisy minus noiseless (points)", None, True, _order
+    )
 
 
 def main() -> None:
