@@ -11,8 +11,7 @@
 # by the mean success over all evaluations, averaged over seeds and tasks) and prints the
 # best.<method>.* overrides to run with (docs/results.md "Figure 5.3"). D-COACH: e = 0.1,
 # K = 30000 (one evaluation episode of 9000 ahead of K = 15000). BD-COACH: e = 1, K = 15000
-# (0.986 over the three tasks); its two cells still missing (e = 0.1 with K = 3000 and 30000
-# on button-press-topdown) cannot overtake it even at 1.00 (0.970 and 0.978 at most).
+# (0.986 over the three tasks; e = 0.1, K = 30000 next at 0.978).
 # error_magnitude / buffer_size follow the job's method through the interpolations below;
 # setting them on the command line overrides both.
 best:
