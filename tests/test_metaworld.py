@@ -26,6 +26,35 @@ def test_observation_layout(observation, dim):
     assert np.abs(goal).sum() > 0  # the goal is observable
 
 
+# Section 4.1.2: what each task draws at an episode's start. The end effector (and
+# plate-slide's puck) start at one position; the varying position is uniform over an axis-
+# aligned box whose sides give the thesis' area: 0.2 m x 0.05 m = 0.01 m2 (plate-slide's
+# goal), a 0.2 m length (drawer-open's drawer), 0.2 m x 0.1 m = 0.02 m2 (the button).
+START_DRAWS = {
+    "plate-slide": (("ee", "obj"), "goal", (0.2, 0.05, 0.0)),
+    "drawer-open": (("ee",), "obj", (0.2, 0.0, 0.0)),
+    "button-press-topdown": (("ee",), "obj", (0.2, 0.1, 0.0)),
+}
+STATE_SLICES = {"ee": slice(0, 3), "obj": slice(4, 7), "goal": slice(36, 39)}
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_episode_starts_are_drawn_as_the_thesis_describes(task):
+    fixed, varying, sides = START_DRAWS[task]
+    env = make_env(task, seed=0)
+    starts = np.stack([env.reset()["state"].numpy() for _ in range(60)])
+    for name in fixed:
+        assert np.ptp(starts[:, STATE_SLICES[name]], axis=0).max() < 1e-6, name
+    span = np.ptp(starts[:, STATE_SLICES[varying]], axis=0)
+    # Within the box (to MuJoCo's settling of the object, < 2 mm) and filling it: the range of
+    # 60 uniform draws covers less than 80 % of a side with probability about 60 * 0.8**59 =
+    # 1e-4 per side, so a narrower or wider draw than the thesis' fails here.
+    assert np.all(span <= np.asarray(sides) + 2e-3), span
+    for side, got in zip(sides, span):
+        if side > 0:
+            assert got >= 0.8 * side, span
+
+
 @pytest.mark.parametrize("task", TASKS)
 def test_oracle_solves_task_and_episode_ends_on_success(task):
     env = make_env(task, seed=1)
