@@ -20,7 +20,8 @@ see ``torchrl_coach/runs/grid.py``), and writes, per group:
   one part of the condition such as e; a setting only one of two methods has, such as K
   beside COACH, is not a factor), A minus B in each seed's mean success over the
   evaluation steps both have, and in the effort at the last of them, with 95 % bootstrap
-  intervals (each group's seeds resampled on their own);
+  intervals (each group's seeds resampled on their own); with ``--methods-at-own-settings``
+  two methods are also compared where their own settings (e, K) differ;
 * ``<out>.png/.pdf``: both curves, with the bands; the summary and the differences as
   Markdown tables;
 * with ``--grid``, ``<out>_feedback.png/.pdf`` and ``.csv``: the percent of time steps with
@@ -118,15 +119,22 @@ def _without_own_settings(condition: str, shared: set[str]) -> list[str]:
     return [p for p in condition.split(", ") if "=" not in p or p.partition("=")[0] in shared]
 
 
-def one_factor_apart(a: Group, b: Group) -> str | None:
+def one_factor_apart(a: Group, b: Group, own_settings: bool = False) -> str | None:
     """What differs between two groups of one task ("BD-COACH minus D-COACH", "e=0.01 minus
-    e=0.1"), or None when they are not one factor apart."""
+    e=0.1"), or None when they are not one factor apart.
+
+    With ``own_settings`` two methods are compared at whatever settings each has (e, K, ...),
+    when the rest of their conditions (observation, teacher) is the same: Figure 5.3 puts
+    each method at its own best (e, K).
+    """
     if a.task != b.task:
         return None
     if a.method != b.method:
         # Methods with different settings (COACH has no K, DAgger neither e nor K but T and p)
         # are one factor apart when the settings both have, and the rest, are the same.
-        shared = _setting_names(a.condition) & _setting_names(b.condition)
+        shared = (
+            set() if own_settings else _setting_names(a.condition) & _setting_names(b.condition)
+        )
         if _without_own_settings(a.condition, shared) != _without_own_settings(b.condition, shared):
             return None
         return f"{LABEL.get(a.method, a.method)} minus {LABEL.get(b.method, b.method)}"
@@ -150,11 +158,13 @@ def one_factor_apart(a: Group, b: Group) -> str | None:
     )
 
 
-def differences(curves: dict[Group, list[SeedCurve]], resamples: int, seed: int) -> list[dict]:
+def differences(
+    curves: dict[Group, list[SeedCurve]], resamples: int, seed: int, own_settings: bool = False
+) -> list[dict]:
     """A minus B for each two groups one factor apart (see the module's docstring)."""
     rows = []
     for a, b in itertools.combinations(sorted(curves), 2):
-        if (what := one_factor_apart(a, b)) is None:
+        if (what := one_factor_apart(a, b, own_settings)) is None:
             continue
         seeds = [[[p for p in c if p[1] != math.inf] for c in curves[g]] for g in (a, b)]
         # only steps every seed of both evaluated: an unfinished run is compared where it ran
@@ -208,6 +218,11 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the bootstrap resampling")
     parser.add_argument(
         "--smooth", type=int, default=10, help="--grid's feedback figure: trailing mean of episodes"
+    )
+    parser.add_argument(
+        "--methods-at-own-settings",
+        action="store_true",
+        help="compare two methods also where their e and K differ (Figure 5.3: each at its best)",
     )
     parser.add_argument(
         "--taught-episodes",
@@ -278,7 +293,7 @@ def main() -> None:
             row.update({f"{label}_mean": m, f"{label}_low": lo, f"{label}_high": hi})
         row["seeds_reaching_threshold"] = len(reached)
         summary_rows.append(row)
-    difference_rows = differences(curves, args.resamples, args.seed)
+    difference_rows = differences(curves, args.resamples, args.seed, args.methods_at_own_settings)
     for suffix, rows in (
         ("_steps", steps_rows),
         ("_effort", effort_rows),

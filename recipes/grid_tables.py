@@ -129,11 +129,15 @@ def _settings(cond: str) -> dict[str, str]:
 
 def _difference_label(row: dict[str, str]) -> str:
     if row["difference"].startswith("BD-COACH minus D-COACH"):
-        a = _settings(row["a_condition"])
-        shared = f"e = {a['e']}, K = {a['K']}"
-        if a["observation"] != "relative":
-            shared += f", {a['observation']}"
-        return f"BD-COACH minus D-COACH ({shared})"
+        a, b = _settings(row["a_condition"]), _settings(row["b_condition"])
+        observation = "" if a["observation"] == "relative" else f", {a['observation']}"
+        if (a["e"], a["K"]) == (b["e"], b["K"]):
+            return f"BD-COACH minus D-COACH (e = {a['e']}, K = {a['K']}{observation})"
+        # Figure 5.3: each method at its own setting (compare.py --methods-at-own-settings)
+        return (
+            f"BD-COACH (e = {a['e']}, K = {a['K']}) minus D-COACH (e = {b['e']}, K = {b['K']})"
+            f"{observation}"
+        )
     text = row["difference"].replace("=", " = ")
     for e in ("0.01", "0.1", "1.0"):  # the grid's 1.0 reads 1 in the docs
         text = text.replace(f"e = {e}", f"e = {_e(e)}")

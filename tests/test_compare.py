@@ -184,6 +184,15 @@ def test_differences_of_groups_one_factor_apart():
     assert one_factor_apart(Group("plate-slide", "coach", "e=0.01, relative"), coach) == (
         "e=0.01 minus e=0.1"
     )
+    # Figure 5.3: each method at its own (e, K); the observation must still agree
+    bd_best = Group("plate-slide", "bd_coach", "e=1.0, K=15000, absolute, raw oracle")
+    d_best = Group("plate-slide", "d_coach", "e=0.1, K=30000, absolute, raw oracle")
+    d_relative = Group("plate-slide", "d_coach", "e=0.1, K=30000, relative, raw oracle")
+    assert one_factor_apart(bd_best, d_best) is None
+    assert one_factor_apart(bd_best, d_best, own_settings=True) == "BD-COACH minus D-COACH"
+    assert one_factor_apart(bd_best, d_relative, own_settings=True) is None
+    assert one_factor_apart(two_apart, d, own_settings=True) == "BD-COACH minus D-COACH"
+    assert one_factor_apart(d_best, d_relative, own_settings=True) == "absolute minus relative"
 
     def curve(successes: list[float], corrections: float) -> list:
         return [(100 * (i + 1), corrections * (i + 1), s) for i, s in enumerate(successes)]
