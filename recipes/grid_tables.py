@@ -27,9 +27,10 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from torchrl_coach.runs.best_setting import TASKS
+from plot import LABEL
 
-METHODS = {"bd_coach": "BD-COACH", "d_coach": "D-COACH"}
+from torchrl_coach.runs.best_setting import METHODS, TASKS
+
 FIGURES = ("fig5_1", "fig5_2", "fig5_3")
 TABLES = ("cells", "differences", "choice", "summary")
 # Figure 5.2's K = 15000 column is Figure 5.1's e = 0.1 cell, and Figure 5.3's relative
@@ -61,8 +62,10 @@ def read_cells(grid: Path) -> dict[tuple[str, str, str, str], dict[str, float]]:
         last = max(corrections, key=lambda r: int(r["step"]))
         with final.open() as f:
             for r in csv.DictReader(f):
-                row = {k: float(r[k]) for k in ("all_evals_success_mean", "final_success_mean")}
-                row["final_success_std"] = float(r["final_success_std"])
+                row = {
+                    k: float(r[k])
+                    for k in ("all_evals_success_mean", "final_success_mean", "final_success_std")
+                }
                 row["corrections_mean"] = float(last["mean"])
                 row["corrections_std"] = float(last["std"])
                 cells[(figure, r["task"], r["method"], r["condition"])] = row
@@ -116,9 +119,9 @@ def cells_table(cells: dict, figure: str, best: dict[str, tuple[float, int]]) ->
         "| --- | --- |" + " --- |" * len(columns),
     ]
     for task in TASKS:
-        for method, label in METHODS.items():
+        for method in METHODS:
             values = [entry(_find(cells, figure, task, method, c(method))) for _, c in columns]
-            lines.append(f"| {task} | {label} | " + " | ".join(values) + " |")
+            lines.append(f"| {task} | {LABEL[method]} | " + " | ".join(values) + " |")
     return "\n".join(lines)
 
 
@@ -141,7 +144,7 @@ def _difference_label(row: dict[str, str]) -> str:
     text = row["difference"].replace("=", " = ")
     for e in ("0.01", "0.1", "1.0"):  # the grid's 1.0 reads 1 in the docs
         text = text.replace(f"e = {e}", f"e = {_e(e)}")
-    return f"{METHODS[row['a_method']]}, {text}"
+    return f"{LABEL[row['a_method']]}, {text}"
 
 
 def differences_table(grid: Path, figure: str) -> str:
@@ -157,17 +160,20 @@ def differences_table(grid: Path, figure: str) -> str:
             r["difference"],
         )
     )
-    evaluations = {r["evaluations"] for r in rows}
+    evaluations = {(r["evaluations"], r["last_step"]) for r in rows}
     if len(evaluations) != 1:
-        raise ValueError(f"{figure}: cells with different evaluation counts {sorted(evaluations)}")
+        raise ValueError(
+            f"{figure}: cells compared over different evaluations {sorted(evaluations)}"
+        )
+    count, last_step = evaluations.pop()
 
     def ci(r: dict[str, str], label: str, digits: int) -> str:
         d, lo, hi = (float(r[f"{label}_{k}"]) for k in ("difference", "low", "high"))
         return f"{d:+.{digits}f} [{lo:+.{digits}f}, {hi:+.{digits}f}]"
 
     lines = [
-        f"| task | A minus B | mean success over all {evaluations.pop()} evaluations "
-        "| corrections at step 75000 |",
+        f"| task | A minus B | mean success over all {count} evaluations "
+        f"| corrections at step {last_step} |",
         "| --- | --- | --- | --- |",
     ]
     for r in rows:
@@ -192,7 +198,7 @@ def choice_table(choice: list[dict[str, str]]) -> str:
             minus = f"{d:+.3f} [{lo:+.3f}, {hi:+.3f}]"
         per_task = [r[f"success_{t}"] or "-" for t in TASKS]
         lines.append(
-            f"| {METHODS[r['method']]} | {_e(r['error_magnitude'])} | {r['buffer_size']} "
+            f"| {LABEL[r['method']]} | {_e(r['error_magnitude'])} | {r['buffer_size']} "
             f"| {r['rank']} | " + " | ".join(per_task) + f" | {r['score']} | {r['corrections']} "
             f"| {minus} | {r['missing_tasks'].replace(' ', ', ')} |"
         )
@@ -217,9 +223,9 @@ def summary_table(cells: dict, best: dict[str, tuple[float, int]]) -> str:
         "| --- | --- |" + " --- |" * len(columns),
     ]
     for task in TASKS:
-        for method, label in METHODS.items():
+        for method in METHODS:
             values = [entry(_find(cells, "fig5_3", task, method, c(method))) for _, c in columns]
-            lines.append(f"| {task} | {label} | " + " | ".join(values) + " |")
+            lines.append(f"| {task} | {LABEL[method]} | " + " | ".join(values) + " |")
     return "\n".join(lines)
 
 
