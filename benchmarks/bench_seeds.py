@@ -3,6 +3,7 @@
     python benchmarks/bench_seeds.py --seeds 16 --steps 3000 --repeats 3
     python benchmarks/bench_seeds.py --seeds 16 --method d_coach
     python benchmarks/bench_seeds.py --seeds 16 --set teacher.alpha=0.4   # fewer corrections
+    python benchmarks/bench_seeds.py --seeds 1 5 --method hg_dagger --plain
 
 For each repetition and each N, one after the other in this process (so that
 a change of the machine's load touches all of them alike):
@@ -19,7 +20,11 @@ a change of the machine's load touches all of them alike):
 * with ``--parallel`` also the bare loop through a TorchRL ``ParallelEnv``
   (one process per env: slower than ``SerialEnv`` on 2 cores);
 * with ``--plain`` and N = 1 also the single-run recipe's loop (collector +
-  ``CoachUpdater``).
+  ``CoachUpdater``, or HG-DAgger's updater).
+
+With ``--method hg_dagger`` the bare loop is D-COACH's env, whose teacher transform
+queries the oracle at every step as HG-DAgger's teacher does in its acting policy, and
+there is no ``overlap`` phase (HG-DAgger does not run with it).
 
 The teacher is the config's (the thesis': ``teacher.oracle_action=raw``,
 which corrects about 85 % of the first 3000 steps). Each phase builds its run
@@ -87,9 +92,10 @@ def train(cfg, steps: int, overlap: bool) -> tuple[float, dict[str, float]]:
     driver.shutdown()
     run.close()
     counts, seed_steps = run.updater.counts, len(run.seeds) * (steps + 1)
+    batch = counts["policy_batch"] if "policy_batch" in counts else counts["updates"]  # HG-DAgger
     shares = {
         "corrected": float(counts["corrections"].sum()) / seed_steps,
-        "batch": float(counts["policy_batch"].sum()) / seed_steps,
+        "batch": float(batch.sum()) / seed_steps,
     }
     return elapsed, shares
 
@@ -134,9 +140,8 @@ def main() -> None:
         f"overrides: {args.set} | load avg: {load()}",
         flush=True,
     )
-    drivers = [
-        d for d, skip in (("train", args.no_serial), ("overlap", args.no_overlap)) if not skip
-    ]
+    no_overlap = args.no_overlap or args.method == "hg_dagger"
+    drivers = [d for d, skip in (("train", args.no_serial), ("overlap", no_overlap)) if not skip]
     ratios: dict[tuple[int, str], list[float]] = {}
     per_step: dict[tuple[int, str], list[float]] = {}
     ms = 1e3 / args.steps
@@ -145,11 +150,15 @@ def main() -> None:
             overrides = [f"method={args.method}", f"num_seeds={n}", "seed=0", *args.set]
             # Each phase at the same thread count (closing a batched env raises it).
             torch.set_num_threads(args.threads)
-            t_bare = bare(config(*overrides), args.steps)
+            bare_method = "d_coach" if args.method == "hg_dagger" else args.method
+            t_bare = bare(config(f"method={bare_method}", *overrides[1:]), args.steps)
             per_step.setdefault((n, "bare"), []).append(t_bare * ms)
             line = f"rep {rep + 1} N={n:3d}  bare {t_bare * ms:7.2f} ms/step"
             if args.parallel:  # measured and dropped as the default: see docs/vectorized.md
-                t_par = bare(config(*overrides, "batched_env=parallel"), args.steps)
+                t_par = bare(
+                    config(f"method={bare_method}", *overrides[1:], "batched_env=parallel"),
+                    args.steps,
+                )
                 line += f"  bare-parallel {t_par * ms:7.2f} ms/step"
             for name in drivers:
                 torch.set_num_threads(args.threads)

@@ -183,7 +183,7 @@ def train_many_seeds(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                 pbar.set_postfix(
                     success=f"{last['success_rate']:.0%}",
                     feedback=f"{run.teacher.feedback_rate:.0%}",
-                    buffer=f"{int(updater.buffer.lengths().float().mean())}/{cfg.buffer_size}",
+                    buffer=f"{int(updater.buffer.lengths().float().mean())}/{updater.buffer.capacity}",
                     refresh=False,
                 )
             if stop.requested:

@@ -59,13 +59,14 @@ def test_the_sweep_holds_the_issues_levels():
     assert params["env"].split(",") == ["plate_slide", "drawer_open", "button_press_topdown"]
 
 
-def test_hg_dagger_runs_one_seed_per_job():
-    problems = config_problems(compose_study("method=hg_dagger"))
-    assert problems == [
-        "method=hg_dagger trains one seed per process (num_seeds=1); run seeds as a "
-        "multirun, e.g. -m seed=0,1,2,3,4."
-    ]
+def test_hg_dagger_runs_the_studys_seeds_in_one_job():
+    # the study's 5 seeds in one process (torchrl_coach/trainers/vectorized_hg_dagger.py), or
+    # one seed per job as a multirun
+    assert config_problems(compose_study("method=hg_dagger")) == []
     assert config_problems(compose_study("method=hg_dagger", "num_seeds=1", "seed=3")) == []
+    assert config_problems(compose_study("method=hg_dagger", "overlap=true")) == [
+        "method=hg_dagger does not run with overlap=true."
+    ]
 
 
 def write_cell(folder: Path, name: str, method: str, noise: dict, seeds: dict[int, list[float]]):
@@ -185,7 +186,7 @@ def test_a_tiny_study_through_the_recipe(tmp_path):
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "osmesa")}
     train = [
         sys.executable, str(ROOT / "recipes" / "train.py"), "-m", "+experiment=robustness",
-        "env=plate_slide", "method=hg_dagger", "num_seeds=1", "seed=0,1",
+        "env=plate_slide", "method=hg_dagger", "num_seeds=2",
         "teacher.noise={sign_flip:0.3}", "total_steps=100", "eval_interval=50",
         "eval_episodes=1", "env.max_episode_steps=50", "progress=false",
         f"hydra.sweep.dir={tmp_path / 'multirun'}", f"grid.results_dir={tmp_path / 'results'}",
@@ -195,9 +196,7 @@ def test_a_tiny_study_through_the_recipe(tmp_path):
     published = sorted(
         (tmp_path / "results" / "robustness" / "plate-slide" / "hg_dagger").glob("*_seeds.csv")
     )
-    assert [p.name for p in published] == [
-        f"sf0.3_dir0.0_miss0.0_d0_std0.0_seed{s}_n1_seeds.csv" for s in (0, 1)
-    ]
+    assert [p.name for p in published] == ["sf0.3_dir0.0_miss0.0_d0_std0.0_seed0_n2_seeds.csv"]
     out = tmp_path / "summary"
     summary = [sys.executable, str(ROOT / "recipes" / "robustness.py"), str(tmp_path / "results"),
                "--out", str(out), "--resamples", "100"]  # fmt: skip

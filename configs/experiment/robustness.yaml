@@ -6,13 +6,13 @@
 # or the oracle's difference rotated by 30 or 60 degrees (0 degrees is the noiseless cell, shared).
 #
 #   python recipes/train.py -m +experiment=robustness             # BD-COACH, D-COACH: 36 jobs of 5 seeds
-#   python recipes/train.py -m +experiment=robustness method=hg_dagger num_seeds=1 seed=0,1,2,3,4
+#   python recipes/train.py -m +experiment=robustness method=hg_dagger    # 18 jobs of 5 seeds
 #   python recipes/robustness.py results/grid/robustness --out results/robustness
 #
-# The COACH methods train their 5 seeds in one process (torchrl_coach/trainers/vectorized.py); HG-DAgger
-# has no many-seed engine and runs one seed per job (the second command, 90 jobs). Both write
-# to the same grid: a finished cell is skipped when a command runs again, a stopped one
-# continues from its checkpoint, and each finished cell's tables go to
+# Each job trains its 5 seeds in one process (torchrl_coach/trainers/vectorized.py,
+# vectorized_hg_dagger.py); `num_seeds=1 seed=0,1,2,3,4` runs HG-DAgger one seed per job
+# instead (the cells of the short study were run so). All write to the same grid: a finished
+# cell is skipped when a command runs again, a stopped one continues from its checkpoint, and each finished cell's tables go to
 # results/grid/robustness/<task>/<method>/ (torchrl_coach/runs/grid.py).
 # A command-line value of a swept key replaces its sweep, e.g. `env=plate_slide` runs one task,
 # `teacher.noise={sign_flip:0.1}` one noise level.

@@ -28,6 +28,8 @@ class StackedCorrectionBuffer:
         capacity: ``K`` per run.
         batch_size: mini-batch size per run.
         generators: one per run (default: fresh, seeded by PyTorch).
+        keys: what each entry holds (default: a correction's ``s, a, h``; HG-DAgger's
+            data set keeps ``("observation", "action")``).
     """
 
     def __init__(
@@ -37,6 +39,7 @@ class StackedCorrectionBuffer:
         *,
         batch_size: int = 20,
         generators: Sequence[torch.Generator] | None = None,
+        keys: Sequence[str] = CORRECTION_KEYS,
     ) -> None:
         settings.buffer_size(capacity, settings.batch_size(batch_size), "capacity")
         if generators is None:
@@ -47,6 +50,7 @@ class StackedCorrectionBuffer:
             raise ValueError(f"{len(generators)} generators for {num_runs} runs.")
         self.num_runs, self.capacity, self.batch_size = num_runs, capacity, batch_size
         self.generators = list(generators)
+        self.keys = tuple(keys)
         # Plain tensors, (R, K, ...) per key, allocated at the first write, rather than
         # TorchRL storages: the runs are corrected at different steps, so each needs its
         # own write cursor, which a storage with ndim > 1 does not keep (one cursor for
@@ -63,7 +67,7 @@ class StackedCorrectionBuffer:
         return torch.tensor(self._len)
 
     def add(self, runs: torch.Tensor, data: Mapping[str, torch.Tensor]) -> None:
-        """Appends ``data[key][i]`` to the buffer of run ``runs[i]`` (keys: ``CORRECTION_KEYS``)."""
+        """Appends ``data[key][i]`` to the buffer of run ``runs[i]`` (for each of ``keys``)."""
         runs_list = runs.tolist()
         if not runs_list:
             return
@@ -72,7 +76,7 @@ class StackedCorrectionBuffer:
                 k: torch.zeros(
                     self.num_runs, self.capacity, *data[k].shape[1:], dtype=data[k].dtype
                 )
-                for k in CORRECTION_KEYS
+                for k in self.keys
             }
         slots = torch.tensor([self._cursor[r] for r in runs_list])
         for k, v in self.storage.items():
@@ -111,7 +115,25 @@ class StackedCorrectionBuffer:
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.storage = state["storage"]
+        """Restores :meth:`state_dict`'s buffers, grown to this buffer's capacity if need be.
+
+        A larger capacity is accepted where no run's buffer is full, so none has dropped an
+        entry: HG-DAgger's data set, whose capacity is the training's length, then grows
+        when a resumed run trains for longer.
+        """
+        storage = state["storage"]
+        saved = None if storage is None else next(iter(storage.values())).shape[1]
+        if saved is not None and saved != self.capacity:
+            if saved > self.capacity or max(state["len"]) >= saved:
+                raise ValueError(
+                    f"the saved buffers hold up to {saved} entries per run, this one "
+                    f"{self.capacity}: a buffer can only grow, and only where none is full."
+                )
+            storage = {
+                k: torch.cat([v, v.new_zeros(v.shape[0], self.capacity - saved, *v.shape[2:])], 1)
+                for k, v in storage.items()
+            }
+        self.storage = storage
         self._len, self._cursor = list(state["len"]), list(state["cursor"])
         for g, s in zip(self.generators, state["generators"], strict=True):
             g.set_state(s)

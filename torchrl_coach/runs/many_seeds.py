@@ -5,7 +5,9 @@ evaluation live in the recipe, ``recipes/_many_seeds.py``):
 
 * :func:`build_vectorized_run`: the ``N`` seeded envs (a TorchRL ``SerialEnv``
   or ``ParallelEnv``) with the teacher transform, the stacked networks, buffers
-  and :class:`~torchrl_coach.trainers.vectorized.VectorizedCoachUpdater`; run
+  and :class:`~torchrl_coach.trainers.vectorized.VectorizedCoachUpdater` (HG-DAgger:
+  the intervening teacher as the acting policy and
+  :class:`~torchrl_coach.trainers.vectorized_hg_dagger.VectorizedHGDAggerUpdater`); run
   ``r`` is the single run of ``seed + r``.
 * :class:`VectorizedSteps`: the time steps of the ``N`` runs, each with its
   updates made, in one process or (``overlap=True``) with the envs and their
@@ -40,7 +42,7 @@ from typing import Any
 import torch
 from omegaconf import DictConfig
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModule
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torchrl._utils import timeit
 from torchrl.envs import EnvBase, ParallelEnv, SerialEnv, TransformedEnv
 
@@ -59,9 +61,12 @@ from torchrl_coach.runs.experiment import (
     updater_settings,
     validate_config,
 )
+from torchrl_coach.teachers.noise import recording_oracle
 from torchrl_coach.teachers.simulated import SimulatedTeacher
+from torchrl_coach.trainers.hg_dagger import EpisodeStartTransform, InterventionPolicy
 from torchrl_coach.trainers.updater import check_method
-from torchrl_coach.trainers.vectorized import VectorizedCoachUpdater
+from torchrl_coach.trainers.vectorized import StackedUpdates, VectorizedCoachUpdater
+from torchrl_coach.trainers.vectorized_hg_dagger import DATASET_KEYS, VectorizedHGDAggerUpdater
 
 
 @dataclass
@@ -72,10 +77,16 @@ class VectorizedRun:
     env: TransformedEnv
     eval_envs: list[EnvBase]
     teacher: Any
-    updater: VectorizedCoachUpdater
+    updater: StackedUpdates
     meta: dict[str, Any]
     #: makes another copy of ``env``'s base env (the N seeded envs); picklable
     env_factory: partial | None = None
+    #: what acts in the envs: the updater's policies, or HG-DAgger's intervening teacher
+    acting_policy: TensorDictModuleBase | None = None
+
+    def __post_init__(self) -> None:
+        if self.acting_policy is None:
+            self.acting_policy = self.updater.policy
 
     def close(self) -> None:
         """Closes the envs, keeping this process' torch thread count.
@@ -106,13 +117,16 @@ def build_vectorized_run(cfg: DictConfig) -> VectorizedRun:
     """
     validate_config(cfg)
     seeds = run_seeds(cfg)
-    method = check_method(cfg.method.name)
+    hg_dagger = cfg.method.name == "hg_dagger"
+    method = "hg_dagger" if hg_dagger else check_method(cfg.method.name)
     make = [partial(make_env, cfg.env.name, seed=s, **env_kwargs(cfg)) for s in seeds]
     batched = ParallelEnv if cfg.get("batched_env", "serial") == "parallel" else SerialEnv
     env_factory = partial(batched, len(seeds), make)  # batched_env: checked by validate_config
     base = env_factory()
     teacher = make_simulated_teacher(cfg, seeds)
-    env = TransformedEnv(base, TeacherTransform(teacher))
+    # HG-DAgger's teacher judges in the acting policy, before the step: it decides the action
+    judge = EpisodeStartTransform(teacher) if hg_dagger else TeacherTransform(teacher)
+    env = TransformedEnv(base, judge)
     eval_envs = [make_base_env(cfg, s + EVAL_SEED_OFFSET) for s in seeds]
     action_spec = env.action_spec_unbatched
     observation_dim = env.observation_spec_unbatched["observation"].shape[-1]
@@ -121,7 +135,7 @@ def build_vectorized_run(cfg: DictConfig) -> VectorizedRun:
     policies: list[TensorDictModule] = []
     human_models: list[TensorDictModule] = []
 
-    def networks() -> None:  # what build_run draws from the global RNG, in its order
+    def networks() -> None:  # what the single run draws from the global RNG, in its order
         policies.append(make_policy(observation_dim, action_dim, num_cells=cfg.policy_cells))
         if method == "bd_coach":
             human_models.append(
@@ -129,17 +143,37 @@ def build_vectorized_run(cfg: DictConfig) -> VectorizedRun:
             )
 
     generators = [sampling_generator(s, networks) for s in seeds]
-    buffer = StackedCorrectionBuffer(
-        len(seeds), int(cfg.buffer_size), batch_size=int(cfg.batch_size), generators=generators
-    )
-    updater = VectorizedCoachUpdater(
-        method,
-        policies=policies,
-        human_models=human_models or None,
-        buffer=buffer,
-        action_spec=action_spec,
-        **updater_settings(cfg),
-    )
+    acting_policy = None
+    if hg_dagger:
+        # D keeps every intervention: a capacity of the whole training, as the single run's
+        dataset = StackedCorrectionBuffer(
+            len(seeds),
+            int(cfg.total_steps),
+            batch_size=int(cfg.batch_size),
+            generators=generators,
+            keys=DATASET_KEYS,
+        )
+        updater = VectorizedHGDAggerUpdater(
+            policies=policies,
+            dataset=dataset,
+            buffer_sampling_rate=int(cfg.buffer_sampling_rate),
+            policy_lr=float(cfg.policy_lr),
+        )
+        acting_policy = InterventionPolicy(
+            updater.policy, teacher, recording_oracle(teacher, seeds), action_spec=action_spec
+        )
+    else:
+        buffer = StackedCorrectionBuffer(
+            len(seeds), int(cfg.buffer_size), batch_size=int(cfg.batch_size), generators=generators
+        )
+        updater = VectorizedCoachUpdater(
+            method,
+            policies=policies,
+            human_models=human_models or None,
+            buffer=buffer,
+            action_spec=action_spec,
+            **updater_settings(cfg),
+        )
     return VectorizedRun(
         seeds=seeds,
         env=env,
@@ -148,6 +182,7 @@ def build_vectorized_run(cfg: DictConfig) -> VectorizedRun:
         updater=updater,
         meta=run_meta(cfg, observation_dim, action_dim),
         env_factory=env_factory,
+        acting_policy=acting_policy,
     )
 
 
@@ -205,6 +240,8 @@ class VectorizedSteps:
     def __init__(self, run: VectorizedRun, total_steps: int, *, overlap: bool = False) -> None:
         self.worker: EnvWorker | None = None
         if overlap:
+            if run.acting_policy is not run.updater.policy:
+                raise ValueError("overlap=true runs the COACH methods, not an intervening teacher.")
             if not isinstance(run.teacher, SimulatedTeacher):
                 raise ValueError("overlap=true with num_seeds > 1 needs the simulated teacher.")
             self.worker = EnvWorker(
@@ -234,7 +271,7 @@ def _serial_steps(
         # Run r's policy acts in env r; then each env steps (and, where its episode
         # ended, resets on its own) and the teacher judges the step.
         with timeit("vec/act"):
-            td = updater.policy(td)
+            td = run.acting_policy(td)
         with timeit("vec/env"):
             data, td = env.step_and_maybe_reset(td)
         with timeit("vec/update"):

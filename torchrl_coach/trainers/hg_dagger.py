@@ -51,11 +51,6 @@ LEARNER_ACTION_KEY = "learner_action"
 def hg_dagger_problems(cfg: DictConfig) -> list[str]:
     """What ``method=hg_dagger`` cannot run with, one line per setting (empty: fine)."""
     problems = []
-    if cfg.get("num_seeds", 1) != 1:
-        problems.append(
-            "method=hg_dagger trains one seed per process (num_seeds=1); run seeds as a "
-            "multirun, e.g. -m seed=0,1,2,3,4."
-        )
     if cfg.get("overlap", False):
         problems.append("method=hg_dagger does not run with overlap=true.")
     return problems

@@ -60,7 +60,134 @@ from torchrl_coach.trainers.updater import (
 )
 
 
-class VectorizedCoachUpdater:
+class StackedUpdates:
+    """What every many-runs updater does with its stacked networks, whatever its losses.
+
+    One Adam step for the runs that update at a step (:meth:`_optimize`), the per-run
+    loss means that :meth:`pop_losses` reports, and the stand-alone modules of one run.
+    :class:`VectorizedCoachUpdater` (D-COACH, BD-COACH) and
+    :class:`~torchrl_coach.trainers.vectorized_hg_dagger.VectorizedHGDAggerUpdater`
+    build on it; a subclass sets the attributes annotated here (the human model's
+    ``None`` without one) and counts ``t`` and ``counts`` as it steps.
+    """
+
+    method: str
+    t: int
+    counts: dict[str, torch.Tensor]
+    buffer: StackedCorrectionBuffer
+    policy_net: StackedMLP
+    policy_optimizer: MaskedAdam
+    human_model_net: StackedMLP | None
+    human_model_optimizer: MaskedAdam | None
+
+    def __init__(self, num_runs: int) -> None:
+        self.num_runs = num_runs
+        self._loss_sums: dict[str, torch.Tensor] = {}
+        self._loss_counts: dict[str, torch.Tensor] = {}
+
+    @property
+    def batch_size(self) -> int:
+        return self.buffer.batch_size
+
+    def _record(self, name: str, runs: torch.Tensor, loss: torch.Tensor) -> None:
+        if name not in self._loss_sums:
+            self._loss_sums[name] = torch.zeros(self.num_runs)
+            self._loss_counts[name] = torch.zeros(self.num_runs, dtype=torch.long)
+        self._loss_sums[name].index_add_(0, runs, loss.detach())
+        self._loss_counts[name].index_add_(0, runs, torch.ones_like(runs))
+
+    def _dense(self, runs: torch.Tensor) -> bool:
+        """Whether an update of ``runs`` computes every run, the others on padding.
+
+        Gathering the updating runs' parameters (``index_select``) copies them,
+        which for the (512, 512) human models costs about as much as a forward
+        pass; where at least half the runs update, computing the others on zero
+        inputs and discarding their gradients is cheaper. Each run's arithmetic
+        is the same either way (a batched product computes each run's matrix on
+        its own), and only the runs in ``runs`` are stepped.
+        """
+        return 2 * len(runs) >= self.num_runs
+
+    def _pad(self, runs: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
+        """``values`` of ``runs`` at their rows of an ``(R, ...)`` tensor, zeros elsewhere."""
+        if len(runs) == self.num_runs:
+            return values
+        return values.new_zeros((self.num_runs, *values.shape[1:])).index_copy_(0, runs, values)
+
+    def _optimize(
+        self,
+        name: str,
+        net: StackedMLP,
+        optimizer: MaskedAdam,
+        runs: torch.Tensor,
+        inputs: Sequence[torch.Tensor],
+        loss_of: Callable,
+        dense: bool = False,
+    ) -> None:
+        """One Adam step of ``net`` for ``runs`` on ``loss_of(net(inputs))`` (one loss per
+        run), recorded as ``name``. ``dense``: the inputs hold every run's rows (see
+        :meth:`_dense`), else those of ``runs``."""
+        leaves = net.leaves(None if dense else runs)
+        loss = loss_of(net(leaves, *inputs))
+        # Runs do not share parameters: the gradient of the sum is each run's own.
+        grads = torch.autograd.grad(loss.sum(), leaves)
+        optimizer.step(runs, grads, stacked=dense)
+        if dense and len(runs) != self.num_runs:
+            loss = loss.index_select(0, runs)
+        self._record(name, runs, loss)
+
+    def pop_losses(self) -> dict[str, torch.Tensor]:
+        """Per-run mean of each loss since the last call, ``(R,)`` (NaN: no such update)."""
+        out = {
+            k: v / self._loss_counts[k].clamp_min(1)
+            + torch.where(self._loss_counts[k] > 0, 0.0, math.nan)
+            for k, v in self._loss_sums.items()
+        }
+        self._loss_sums.clear()
+        self._loss_counts.clear()
+        return out
+
+    def policy_module(self, run: int) -> TensorDictModule:
+        """Run ``run``'s policy as a stand-alone module (evaluation, saving)."""
+        return self.policy_net.module(run)
+
+    def human_model_module(self, run: int) -> TensorDictModule | None:
+        return None if self.human_model_net is None else self.human_model_net.module(run)
+
+    def state_dict(self) -> dict[str, Any]:
+        """Stacked networks, optimizers, counters and buffers of all runs."""
+        state = {
+            "method": self.method,
+            "t": self.t,
+            "counts": {k: v.clone() for k, v in self.counts.items()},
+            "policy": [p.clone() for p in self.policy_net.params],
+            "policy_optimizer": self.policy_optimizer.state_dict(),
+            "buffer": self.buffer.state_dict(),
+        }
+        if self.human_model_net is not None:
+            state["human_model"] = [p.clone() for p in self.human_model_net.params]
+            state["human_model_optimizer"] = self.human_model_optimizer.state_dict()
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if state.get("method") != self.method:
+            raise ValueError(
+                f"checkpoint is for method {state.get('method')!r}, this updater runs {self.method!r}."
+            )
+        # In place: the optimizers hold views of these tensors.
+        for dst, src in zip(self.policy_net.params, state["policy"], strict=True):
+            dst.copy_(src)
+        self.policy_optimizer.load_state_dict(state["policy_optimizer"])
+        if self.human_model_net is not None:
+            for dst, src in zip(self.human_model_net.params, state["human_model"], strict=True):
+                dst.copy_(src)
+            self.human_model_optimizer.load_state_dict(state["human_model_optimizer"])
+        self.buffer.load_state_dict(state["buffer"])
+        self.t = int(state["t"])
+        self.counts = {k: v.clone() for k, v in state["counts"].items()}
+
+
+class VectorizedCoachUpdater(StackedUpdates):
     """D-COACH / BD-COACH for ``R`` independent runs, one time step of all of them at a time.
 
     Per run this is :class:`~torchrl_coach.trainers.updater.CoachUpdater`: the same
@@ -115,8 +242,8 @@ class VectorizedCoachUpdater:
         action_key: NestedKey = "action",
         feedback_key: NestedKey = "feedback",
     ) -> None:
+        super().__init__(len(policies))
         self.method = check_method(method)
-        self.num_runs = len(policies)
         if self.method == "bd_coach" and (human_models is None or not human_models):
             raise ValueError("method='bd_coach' needs human_models (H(s, a), one per run).")
         if human_models is not None and len(human_models) != self.num_runs:
@@ -157,12 +284,6 @@ class VectorizedCoachUpdater:
         self.t = 0
         zeros = partial(torch.zeros, self.num_runs, dtype=torch.long)
         self.counts = {k: zeros() for k in ("single", "human_model", "policy_batch", "corrections")}
-        self._loss_sums: dict[str, torch.Tensor] = {}
-        self._loss_counts: dict[str, torch.Tensor] = {}
-
-    @property
-    def batch_size(self) -> int:
-        return self.buffer.batch_size
 
     # --- the schedule ------------------------------------------------------------------
     def step(self, transition: TensorDictBase) -> dict[str, torch.Tensor]:
@@ -208,32 +329,7 @@ class VectorizedCoachUpdater:
         }
 
     # --- the updates -------------------------------------------------------------------
-    def _record(self, name: str, runs: torch.Tensor, loss: torch.Tensor) -> None:
-        if name not in self._loss_sums:
-            self._loss_sums[name] = torch.zeros(self.num_runs)
-            self._loss_counts[name] = torch.zeros(self.num_runs, dtype=torch.long)
-        self._loss_sums[name].index_add_(0, runs, loss.detach())
-        self._loss_counts[name].index_add_(0, runs, torch.ones_like(runs))
-
-    def _dense(self, runs: torch.Tensor) -> bool:
-        """Whether an update of ``runs`` computes every run, the others on padding.
-
-        Gathering the updating runs' parameters (``index_select``) copies them,
-        which for the (512, 512) human models costs about as much as a forward
-        pass; where at least half the runs update, computing the others on zero
-        inputs and discarding their gradients is cheaper. Each run's arithmetic
-        is the same either way (a batched product computes each run's matrix on
-        its own), and only the runs in ``runs`` are stepped.
-        """
-        return 2 * len(runs) >= self.num_runs
-
-    def _pad(self, runs: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
-        """``values`` of ``runs`` at their rows of an ``(R, ...)`` tensor, zeros elsewhere."""
-        if len(runs) == self.num_runs:
-            return values
-        return values.new_zeros((self.num_runs, *values.shape[1:])).index_copy_(0, runs, values)
-
-    def _optimize(
+    def _step_networks(
         self,
         name: str,
         runs: torch.Tensor,
@@ -241,22 +337,13 @@ class VectorizedCoachUpdater:
         loss_of: Callable,
         dense: bool = False,
     ) -> None:
-        """One Adam step for ``runs`` on ``loss_of(net(inputs))`` (one loss per run), of the
-        human models for ``"loss_human_model"``, else of the policies. ``dense``: the
-        inputs hold every run's rows (see :meth:`_dense`), else those of ``runs``."""
-        net, optimizer = (
-            (self.human_model_net, self.human_model_optimizer)
-            if name == "loss_human_model"
-            else (self.policy_net, self.policy_optimizer)
-        )
-        leaves = net.leaves(None if dense else runs)
-        loss = loss_of(net(leaves, *inputs))
-        # Runs do not share parameters: the gradient of the sum is each run's own.
-        grads = torch.autograd.grad(loss.sum(), leaves)
-        optimizer.step(runs, grads, stacked=dense)
-        if dense and len(runs) != self.num_runs:
-            loss = loss.index_select(0, runs)
-        self._record(name, runs, loss)
+        """:meth:`_optimize` of the human models for ``"loss_human_model"``, else of the
+        policies."""
+        if name == "loss_human_model":
+            net, optimizer = self.human_model_net, self.human_model_optimizer
+        else:
+            net, optimizer = self.policy_net, self.policy_optimizer
+        self._optimize(name, net, optimizer, runs, inputs, loss_of, dense)
 
     def _corrective_loss(self, action: torch.Tensor, feedback: torch.Tensor) -> Callable:
         """The policy's loss onto ``clip(a + e h)``, per run."""
@@ -269,7 +356,7 @@ class VectorizedCoachUpdater:
             (step[k] if dense else step[k][runs]).unsqueeze(-2) for k in CORRECTION_KEYS
         )
         loss_of = self._corrective_loss(action, feedback)
-        self._optimize("loss_single_update", runs, [obs], loss_of, dense)
+        self._step_networks("loss_single_update", runs, [obs], loss_of, dense)
         self.counts["single"][runs] += 1
 
     def _batch_update(self, runs: torch.Tensor) -> None:
@@ -281,12 +368,12 @@ class VectorizedCoachUpdater:
         )
         if self.human_model_net is None:  # D-COACH: regress onto the stored clip(a + e h)
             loss_of = self._corrective_loss(action, feedback)
-            self._optimize("loss_batch_update", runs, [obs], loss_of, dense)
+            self._step_networks("loss_batch_update", runs, [obs], loss_of, dense)
             self.counts["policy_batch"][runs] += 1
             return
         with timeit("vec/human_model_update"):
             loss_of = partial(human_model_loss, feedback=feedback, run_dims=1)
-            self._optimize("loss_human_model", runs, [obs, action], loss_of, dense)
+            self._step_networks("loss_human_model", runs, [obs, action], loss_of, dense)
         self.counts["human_model"][runs] += 1
         # The same replayed states, labelled by the freshly updated human models.
         net = self.human_model_net
@@ -299,56 +386,5 @@ class VectorizedCoachUpdater:
                 rounded=self._rounded,
                 **self._bounds,
             )
-            self._optimize("loss_batch_update", runs, [obs], loss_of, dense)
+            self._step_networks("loss_batch_update", runs, [obs], loss_of, dense)
         self.counts["policy_batch"][runs] += 1
-
-    # --- reporting and checkpoints -------------------------------------------------------
-    def pop_losses(self) -> dict[str, torch.Tensor]:
-        """Per-run mean of each loss since the last call, ``(R,)`` (NaN: no such update)."""
-        out = {
-            k: v / self._loss_counts[k].clamp_min(1)
-            + torch.where(self._loss_counts[k] > 0, 0.0, math.nan)
-            for k, v in self._loss_sums.items()
-        }
-        self._loss_sums.clear()
-        self._loss_counts.clear()
-        return out
-
-    def policy_module(self, run: int) -> TensorDictModule:
-        """Run ``run``'s policy as a stand-alone module (evaluation, saving)."""
-        return self.policy_net.module(run)
-
-    def human_model_module(self, run: int) -> TensorDictModule | None:
-        return None if self.human_model_net is None else self.human_model_net.module(run)
-
-    def state_dict(self) -> dict[str, Any]:
-        """Stacked networks, optimizers, counters and buffers of all runs."""
-        state = {
-            "method": self.method,
-            "t": self.t,
-            "counts": {k: v.clone() for k, v in self.counts.items()},
-            "policy": [p.clone() for p in self.policy_net.params],
-            "policy_optimizer": self.policy_optimizer.state_dict(),
-            "buffer": self.buffer.state_dict(),
-        }
-        if self.human_model_net is not None:
-            state["human_model"] = [p.clone() for p in self.human_model_net.params]
-            state["human_model_optimizer"] = self.human_model_optimizer.state_dict()
-        return state
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        if state.get("method") != self.method:
-            raise ValueError(
-                f"checkpoint is for method {state.get('method')!r}, this updater runs {self.method!r}."
-            )
-        # In place: the optimizers hold views of these tensors.
-        for dst, src in zip(self.policy_net.params, state["policy"], strict=True):
-            dst.copy_(src)
-        self.policy_optimizer.load_state_dict(state["policy_optimizer"])
-        if self.human_model_net is not None:
-            for dst, src in zip(self.human_model_net.params, state["human_model"], strict=True):
-                dst.copy_(src)
-            self.human_model_optimizer.load_state_dict(state["human_model_optimizer"])
-        self.buffer.load_state_dict(state["buffer"])
-        self.t = int(state["t"])
-        self.counts = {k: v.clone() for k, v in state["counts"].items()}
