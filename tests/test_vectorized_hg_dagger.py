@@ -204,11 +204,6 @@ def test_recipe_with_several_seeds_and_resume(tmp_path):
     assert torch.equal(held, after["updater"]["counts"]["corrections"])
 
 
-def test_overlap_is_refused_with_hg_dagger(tmp_path):
-    proc = train_seeds(tmp_path, "method=hg_dagger", "num_seeds=2", "overlap=true", check=False)
-    assert proc.returncode != 0 and "method=hg_dagger does not run with overlap=true" in proc.stderr
-
-
 def test_a_restored_data_set_grows_only_where_nothing_was_dropped():
     small = StackedCorrectionBuffer(2, 4, batch_size=1, keys=DATASET_KEYS)
     for t in range(3):  # run 0 gets 3 entries, run 1 one

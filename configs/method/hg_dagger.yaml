@@ -3,5 +3,6 @@
 # to the action bounds) is executed and stored with the state in the aggregated data set, and
 # the policy is regressed on it (TorchRL's BCLoss) at each intervention and every
 # buffer_sampling_rate steps, with the COACH methods' network, Adam (policy_lr) and batch_size.
-# error_magnitude, buffer_size and the human model are not used. One seed per process.
+# error_magnitude, buffer_size and the human model are not used. num_seeds=N trains N seeds in
+# one process (torchrl_coach/trainers/vectorized_hg_dagger.py).
 name: hg_dagger
