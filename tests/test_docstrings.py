@@ -16,6 +16,7 @@ MODULES = [
     "torchrl_coach.teachers.simulated",
     "torchrl_coach.trainers.updater",
     "torchrl_coach.trainers.vectorized",
+    "torchrl_coach.trainers.vectorized_hg_dagger",
 ]
 
 
