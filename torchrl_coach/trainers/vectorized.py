@@ -16,6 +16,9 @@ the runs that make it:
 * :class:`StackedCorrectionBuffer`: one first-in-first-out corrections buffer
   per run with its own uniform sampler, whose random stream reproduces what
   the single run's global RNG draws.
+* :class:`StackedUpdates`: what every many-runs updater shares (one Adam step of the
+  runs that update, the per-run loss means, the checkpoint); HG-DAgger's
+  (:mod:`~torchrl_coach.trainers.vectorized_hg_dagger`) builds on it too.
 * :class:`VectorizedCoachUpdater`: the schedule of
   :func:`~torchrl_coach.trainers.updater.plan_step` (elementwise over the runs) and the
   loss functions the single run's losses call (:func:`corrective_policy_loss`,
