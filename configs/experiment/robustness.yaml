@@ -12,8 +12,9 @@
 # Each job trains its 5 seeds in one process (torchrl_coach/trainers/vectorized.py,
 # vectorized_hg_dagger.py); `num_seeds=1 seed=0,1,2,3,4` runs HG-DAgger one seed per job
 # instead (the cells of the short study were run so). All write to the same grid: a finished
-# cell is skipped when a command runs again, a stopped one continues from its checkpoint, and each finished cell's tables go to
-# results/grid/robustness/<task>/<method>/ (torchrl_coach/runs/grid.py).
+# cell is skipped when a command runs again, a stopped one continues from its checkpoint,
+# and each finished cell's tables go to results/grid/robustness/<task>/<method>/
+# (torchrl_coach/runs/grid.py).
 # A command-line value of a swept key replaces its sweep, e.g. `env=plate_slide` runs one task,
 # `teacher.noise={sign_flip:0.1}` one noise level.
 #
