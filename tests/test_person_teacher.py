@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 from tensordict import TensorDict
 
@@ -414,13 +415,13 @@ def test_a_run_on_metres_does_not_resume_on_scaled_observations(tmp_path):
     ],
 )
 def test_the_task_gives_the_thesis_e_and_k(recipe, env, e, k):
+    # The recipe's own config (what `python recipes/<recipe> --cfg job --resolve` prints),
+    # composed in this process.
     def job(*overrides):
-        cmd = [sys.executable, str(ROOT / "recipes" / recipe), f"env={env}", *overrides]
-        proc = subprocess.run(
-            [*cmd, "--cfg", "job", "--resolve"], capture_output=True, text=True, timeout=300
-        )
-        assert proc.returncode == 0, proc.stderr[-2000:]
-        return OmegaConf.create(proc.stdout)
+        with initialize_config_dir(str(ROOT / "configs"), version_base="1.3"):
+            cfg = compose(recipe.removesuffix(".py"), overrides=[f"env={env}", *overrides])
+        OmegaConf.resolve(cfg)
+        return cfg
 
     cfg = job()
     assert (cfg.error_magnitude, cfg.buffer_size) == (e, k)

@@ -86,28 +86,15 @@ def test_wandb_offline_run(tmp_path):
     assert b"eval/success_rate" in history and b"eval/feedback_rate" in history
 
 
-@pytest.mark.parametrize(
-    "override, message",
-    [
-        ("env=plate_slide env.name=plate-slide-side", "unknown task"),
-        ("method.name=tamer", "unknown method"),
-        ("error_magnitude=0", "e must be > 0"),
-        ("error_magnitude=-0.1", "e must be > 0"),
-        ("buffer_size=10", "buffer_size=10"),
-        ("teacher.alpha=1.5", "teacher.alpha"),
-        ("teacher.tau=-1", "teacher.tau"),
-        ("observation=pixels", "observation"),
-        ("overlap=sometimes", "overlap='sometimes'"),
-        ("overlap=true num_seeds=2 batched_env=parallel", "overlap=true steps the envs in one"),
-    ],
-)
-def test_bad_config_fails_before_training(tmp_path, override, message):
-    proc = train(tmp_path, *override.split(), check=False)
+def test_bad_config_fails_before_training(tmp_path):
+    # The command line's contract for a user's mistake; which settings are checked, and the
+    # message each gets, is test_each_train_setting_is_checked (in this process).
+    proc = train(tmp_path, "error_magnitude=0", "teacher.tau=-1", check=False)
     assert proc.returncode == INPUT_ERROR
-    assert message in proc.stderr, proc.stderr[-2000:]
+    assert "e must be > 0" in proc.stderr and "teacher.tau" in proc.stderr, proc.stderr[-2000:]
     # one short block: the message, no stack (HYDRA_FULL_ERROR=1 shows it)
     assert proc.stderr.startswith("error: invalid configuration:"), proc.stderr[-2000:]
-    assert "Traceback" not in proc.stderr and len(proc.stderr.splitlines()) <= 4
+    assert "Traceback" not in proc.stderr and len(proc.stderr.splitlines()) <= 5
     assert not (tmp_path / "logs").exists()  # nothing was started
 
 
@@ -121,6 +108,16 @@ def test_the_stack_is_shown_with_hydra_full_error(tmp_path):
 # Every setting of configs/train.yaml and configs/teach.yaml that has a range, with a value
 # outside it: refused by validate_config (train) or validate_teach_config (teach), naming it.
 TRAIN_SETTINGS = [
+    ("env=plate_slide env.name=plate-slide-side", "unknown task"),
+    ("method.name=tamer", "unknown method"),
+    ("error_magnitude=0", "e must be > 0"),
+    ("error_magnitude=-0.1", "e must be > 0"),
+    ("buffer_size=10", "buffer_size=10"),
+    ("teacher.alpha=1.5", "teacher.alpha"),
+    ("teacher.tau=-1", "teacher.tau"),
+    ("observation=pixels", "observation"),
+    ("overlap=sometimes", "overlap='sometimes'"),
+    ("overlap=true num_seeds=2 batched_env=parallel", "overlap=true steps the envs in one"),
     ("seed=abc", "seed='abc'"),
     ("seed=-1", "seed=-1"),
     ("num_threads=0", "num_threads=0"),

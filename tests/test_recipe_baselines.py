@@ -2,6 +2,7 @@
 recipes/train.py on plate-slide."""
 
 import math
+import re
 from pathlib import Path
 
 import pytest
@@ -83,11 +84,14 @@ def test_short_dagger_run(tmp_path):
         ("overlap=true", "method=dagger does not run with overlap=true"),
     ],
 )
-def test_bad_dagger_config_fails_before_training(tmp_path, override, message):
-    proc = train(tmp_path, "method=dagger", *override.split(), check=False)
-    assert proc.returncode != 0
-    assert message in proc.stderr, proc.stderr[-2000:]
-    assert not (tmp_path / "logs").exists()  # nothing was started
+def test_bad_dagger_config_fails_before_training(override, message):
+    # validate_config runs before any work in recipes/train.py; its command-line contract
+    # (one short message, no traceback, nothing started) is test_recipe's.
+    configs = Path(__file__).resolve().parents[1] / "configs"
+    with initialize_config_dir(str(configs), version_base="1.3"):
+        cfg = compose("train", overrides=["method=dagger", *override.split()])
+    with pytest.raises(ValueError, match=re.escape(message)):
+        validate_config(cfg)
 
 
 @pytest.mark.parametrize("method", ["coach", "dagger"])
