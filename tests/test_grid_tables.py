@@ -43,7 +43,7 @@ def test_wrong_folder_is_one_line_not_a_traceback(tmp_path):
         [sys.executable, str(ROOT / "recipes" / "grid_tables.py"), str(tmp_path)],
         capture_output=True,
         text=True,
-        timeout=60,
+        timeout=300,  # bounds a hang; start-up is slow on a busy machine
     )
     assert out.returncode == 2
     assert "fig5_3_best.csv not found" in out.stderr
