@@ -19,9 +19,9 @@
 # `teacher.noise={sign_flip:0.1}` one noise level.
 #
 # Each method at its best (e, K) of Figures 5.1 / 5.2, as in configs/experiment/fig5_3.yaml
-# (recipes/best_setting.py): D-COACH e = 0.1, K = 30000; BD-COACH e = 1, K = 15000 (its cells
-# published under results/robustness_t75000 before this choice ran at e = 0.1: a run of the
-# same cell at e = 1 is refused there, naming the setting, until they are moved). A training
+# (recipes/best_setting.py): D-COACH e = 0.1, K = 30000; BD-COACH e = 1, K = 15000 (two cells
+# run at e = 0.1 before this choice are kept in results/robustness_t75000_bd_e0.1: a grid
+# refuses a cell whose published files were made at another setting, naming it). A training
 # shorter than K corrections never fills its buffer, so there K changes nothing
 # (tests/test_vectorized.py). HG-DAgger reads neither
 # (its data set keeps every intervention).
