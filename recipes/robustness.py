@@ -160,6 +160,12 @@ def _order(method: str) -> tuple[int, str]:
     return (METHOD_ORDER.index(method) if method in METHOD_ORDER else len(METHOD_ORDER), method)
 
 
+def _colours(methods: set[str]) -> dict[str, str]:
+    # by a method's place in METHOD_ORDER, not among the methods drawn: one method has one
+    # colour in every panel and in every figure, success and differences alike
+    return {m: f"C{_order(m)[0] % 10}" for m in methods}
+
+
 def _noise(key: tuple) -> str:
     """A group's noise model, ``"none"`` at level 0 (every model's noiseless cell)."""
     return key[2] if key[3] > 0 else "none"
@@ -253,8 +259,11 @@ def _draw_panels(
                     capsize=3, label=label,
                 )  # fmt: skip
                 drawn.append(
-                    {"task": task, "noise": model, "method": method, "level": x, "points": y}
-                )
+                    {
+                        "task": task, "noise": model, "method": method, "level": x, "points": y,
+                        "colour": colour[method],
+                    }
+                )  # fmt: skip
             steps = sorted({r["total_steps"] for r in mine})
             finish_panel(
                 ax,
@@ -268,9 +277,8 @@ def _draw_panels(
     return drawn
 
 
-def draw(rows: list[dict], out: Path) -> None:
-    # one colour per method in every panel, so one legend serves the figure
-    colour = {m: f"C{i % 10}" for i, m in enumerate(sorted({r["method"] for r in rows}))}
+def draw(rows: list[dict], out: Path) -> list[dict]:
+    colour = _colours({r["method"] for r in rows})
 
     def series(method: str, points: list[dict]) -> tuple[list, list, list, str]:
         mean = [r["success_all_evals_mean"] for r in points]
@@ -281,7 +289,9 @@ def draw(rows: list[dict], out: Path) -> None:
         label = f"{LABEL.get(method, method)} ({seeds} seeds)"
         return [r["level"] for r in points], [100 * m for m in mean], [below, above], label
 
-    _draw_panels(rows, out, "method", colour, series, "mean success over all evals (%)", (-3, 103))
+    return _draw_panels(
+        rows, out, "method", colour, series, "mean success over all evals (%)", (-3, 103)
+    )
 
 
 def draw_differences(rows: list[dict], out: Path) -> list[dict]:
@@ -291,8 +301,7 @@ def draw_differences(rows: list[dict], out: Path) -> list[dict]:
     rows = [r for r in rows if r["difference"].endswith(" minus none")]
     if not rows:
         return []
-    # a method's colour by its place in METHOD_ORDER: the same in every task's figure
-    colour = {m: f"C{_order(m)[0] % 10}" for m in {r["a_method"] for r in rows}}
+    colour = _colours({r["a_method"] for r in rows})
 
     def series(method: str, points: list[dict]) -> tuple[list, list, list, str]:
         d = [r["success_all_evals_difference"] for r in points]

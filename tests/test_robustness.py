@@ -16,7 +16,7 @@ from torchrl_coach.runs.experiment import config_problems
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "recipes"))
-from robustness import differences, draw_differences, read_seeds, summarize  # noqa: E402
+from robustness import differences, draw, draw_differences, read_seeds, summarize  # noqa: E402
 
 
 def compose_study(*overrides: str):
@@ -163,6 +163,14 @@ def test_differences_against_the_noiseless_level_and_between_methods(tmp_path):
     assert series["d_coach", "sign_flip"] == ([0.0, 0.2], [0.0, pytest.approx(-25.0)])
     assert ("d_coach", "direction_deg") not in series  # D-COACH has no 30-degree cell
     assert (tmp_path / "diff.png").stat().st_size > 1000
+    # a method keeps its colour from figure to figure, whichever other methods are drawn
+    write_cell(cells / "hg_dagger", "sf0.2", "hg_dagger", {"sign_flip": 0.2}, {0: [1.0, 1.0]})
+    groups = read_seeds([tmp_path])
+    shown = draw(summarize(groups, 200, 0), tmp_path / "success")
+    moved = draw_differences(differences(groups, 200, 0), tmp_path / "diff")
+    colours = {d["method"]: d["colour"] for d in shown}
+    assert colours == {d["method"]: d["colour"] for d in moved}
+    assert len(set(colours.values())) == len(colours) == 3
     assert draw_differences([], tmp_path / "none") == []  # no noiseless cell: no figure
     assert not (tmp_path / "none.png").exists()
 
