@@ -167,9 +167,9 @@ def test_differences_against_the_noiseless_level_and_between_methods(tmp_path):
     write_cell(cells / "hg_dagger", "sf0.2", "hg_dagger", {"sign_flip": 0.2}, {0: [1.0, 1.0]})
     groups = read_seeds([tmp_path])
     shown = draw(summarize(groups, 200, 0), tmp_path / "success")
-    moved = draw_differences(differences(groups, 200, 0), tmp_path / "diff")
+    shown_differences = draw_differences(differences(groups, 200, 0), tmp_path / "diff")
     colours = {d["method"]: d["colour"] for d in shown}
-    assert colours == {d["method"]: d["colour"] for d in moved}
+    assert colours == {d["method"]: d["colour"] for d in shown_differences}
     assert len(set(colours.values())) == len(colours) == 3
     assert draw_differences([], tmp_path / "none") == []  # no noiseless cell: no figure
     assert not (tmp_path / "none.png").exists()
