@@ -76,6 +76,8 @@ def test_grid_publishes_each_cell_and_skips_finished_ones(tmp_path):
         assert rows(published / f"{cell}_final.csv")[0]["seeds"] == "2"
         settings = OmegaConf.load(published / f"{cell}.yaml")
         assert settings.teacher.oracle_action == "raw" and "hydra" not in settings
+        # where the cell was published is the file's own folder, not a path of this machine
+        assert "results_dir" not in settings.grid and settings.grid.figure == "fig5_1"
     # the published seeds give the same curves as the run folders (figures from results/ alone)
     sys.path.insert(0, str(ROOT / "recipes"))
     from compare import per_seed_curves

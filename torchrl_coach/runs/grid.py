@@ -18,7 +18,8 @@ cell's tables to ``<grid.results_dir>/<grid.figure>/<task>/<method>/<cell>``:
   for the feedback curve);
 * ``<cell>_final.csv``: the row of ``recipes/plot.py``'s final table;
 * ``<cell>_seeds.csv``: every seed's evaluations (for intervals over seeds);
-* ``<cell>.yaml``: the cell's configuration (which teacher ran, how many seeds, ...).
+* ``<cell>.yaml``: the cell's configuration (which teacher ran, how many seeds, ...), not
+  where it was published (:func:`published_settings`).
 
 A cell folder or published aggregate made with other settings is refused, naming the settings
 that differ, rather than resumed or skipped. Hydra's launchers run the jobs (the basic launcher:
@@ -171,8 +172,7 @@ class GridCell:
                 writer.writerows([curve, *row] for row in results.curve_rows(table))
         results.write_final(runs, self.result_file("_final.csv"))
         self._write_seeds(runs, self.result_file("_seeds.csv"))
-        settings = OmegaConf.masked_copy(self.cfg, [k for k in self.cfg if k != "hydra"])
-        OmegaConf.save(settings, self.result_file(".yaml"), resolve=True)
+        OmegaConf.save(published_settings(self.cfg), self.result_file(".yaml"))
         # The aggregate last, renamed into place: its presence marks the cell as published.
         tmp.replace(self.result_file(".csv"))
         log.info("grid cell %s: aggregate written to %s", self.name, self.result_file(".csv"))
@@ -186,6 +186,20 @@ class GridCell:
                 seed = results.seed_of(run)
                 for step, row in results.scalars(run, prefix="eval/").items():
                     writer.writerow([seed, step, *(row.get(c, "") for c in SEED_COLUMNS)])
+
+
+def published_settings(cfg: DictConfig) -> DictConfig:
+    """The run config a published ``<cell>.yaml`` records: resolved, without ``hydra`` and
+    without ``grid.results_dir``.
+
+    The results folder is where the file itself lies; recorded, it would be the path of the
+    machine the cell ran on, wrong wherever the results are read (a clone, a copy, a cluster).
+    """
+    settings = OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"])
+    settings = OmegaConf.create(OmegaConf.to_container(settings, resolve=True))
+    if "grid" in settings:
+        settings.grid.pop("results_dir", None)
+    return settings
 
 
 def grid_cell(cfg: DictConfig, run_dir: str | Path, *, multirun: bool) -> GridCell | None:

@@ -51,4 +51,3 @@ video:
   downsample: 2
 grid:
   figure: baselines
-  results_dir: /work/runs/results

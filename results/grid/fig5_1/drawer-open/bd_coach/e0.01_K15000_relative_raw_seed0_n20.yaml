@@ -52,4 +52,3 @@ video:
   downsample: 2
 grid:
   figure: fig5_1
-  results_dir: /work/runs/results/grid

@@ -51,4 +51,3 @@ video:
   downsample: 2
 grid:
   figure: fig5_1
-  results_dir: /work/grid/results/grid

@@ -59,4 +59,3 @@ best:
     buffer_size: 30000
 grid:
   figure: fig5_3
-  results_dir: /work/runs/results/grid

@@ -59,4 +59,3 @@ best:
     buffer_size: 3000
 grid:
   figure: fig5_3_k3000
-  results_dir: /work/runs/results/grid

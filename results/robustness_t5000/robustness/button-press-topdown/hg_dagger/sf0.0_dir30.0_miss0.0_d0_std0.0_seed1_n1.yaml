@@ -65,4 +65,3 @@ best:
     buffer_size: 15000
 grid:
   figure: robustness
-  results_dir: /work/runs/results/robustness_t5000

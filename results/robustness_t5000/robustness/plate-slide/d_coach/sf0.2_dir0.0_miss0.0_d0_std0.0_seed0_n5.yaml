@@ -64,4 +64,3 @@ best:
     buffer_size: 15000
 grid:
   figure: robustness
-  results_dir: /work/main/results/robustness_t5000

@@ -61,4 +61,3 @@ best:
     buffer_size: 15000
 grid:
   figure: robustness
-  results_dir: results/robustness_t5000
