@@ -43,6 +43,7 @@ import torch
 import torch.multiprocessing as mp
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
+from torchrl._utils import timeit
 from torchrl.envs import EnvBase
 
 from torchrl_coach.modules.models import plain_network
@@ -307,7 +308,7 @@ def _overlapped_steps(worker, policy, teacher, on_step, total_steps, feedback_ke
     root = worker.reset()
     teacher.reset()  # as TeacherTransform does at every reset
     for _ in range(int(total_steps)):
-        with torch.no_grad():
+        with timeit("overlap/act"), torch.no_grad():
             if network is None:
                 policy(root)
             else:
@@ -316,18 +317,23 @@ def _overlapped_steps(worker, policy, teacher, on_step, total_steps, feedback_ke
         # (s_t, a_t) while it runs (the worker writes the step beside s_t, not over it).
         worker.send_step(root.get("action"))
         try:
-            h = teacher(root)
+            with timeit("overlap/teacher"):
+                h = teacher(root)
             if worker.computes_oracle:  # read; the collector's transitions do not have it
                 del root[EXPERT_ACTION_KEY]
             root.set(("next", feedback_key), h)
-            info = on_step(root)
+            with timeit("overlap/updates"):
+                info = on_step(root)
         except BaseException:
             # leave the worker idle, not mid-step, for whoever closes it; the error to report
             # is the teacher's or the update's, not one the step may raise as well
             with contextlib.suppress(Exception):
                 worker.recv_step()
             raise
-        step_next, following = worker.recv_step()
+        # the time this process waits for the env: where it is large, the env is the
+        # slower half of the step; where it is small, the updates are
+        with timeit("overlap/wait_for_env"):
+            step_next, following = worker.recv_step()
         root.get("next").update(step_next)
         if bool(step_next.get("done").any()):
             teacher.reset()
