@@ -21,7 +21,11 @@ script times, side by side in one run, for ``N`` stacked runs on one core:
 * with ``--chunk C``, also ``human model in stacks of C``: the same human-model update
   of the ``N`` runs made as ``N / C`` stacked updates of ``C`` runs each, whose
   weights and gradients are a smaller working set for the caches (a route measured
-  and dropped: 1.19x slower at ``N = 20``, ``C = 4`` on this project's machine).
+  and dropped: 1.19x slower at ``N = 20``, ``C = 4`` on this project's machine);
+* with ``--compile MODE``, also ``human model, compiled``: the same update with the
+  forward and loss compiled by ``torch.compile(mode=MODE)`` (``default`` or
+  ``max-autotune``, whose CPU GEMM templates compete with MKL); the gradients and Adam
+  as before (a route measured and dropped: no faster on this project's machine).
 
 A step where every run is corrected and makes a batch update (about 85 % of the
 first 3000 steps with the thesis' teacher) costs ``human model + policy +
@@ -79,6 +83,11 @@ def main() -> None:
     parser.add_argument(
         "--chunk", type=int, default=0, help="also the human model in stacks of this many runs"
     )
+    parser.add_argument(
+        "--compile",
+        choices=("default", "max-autotune"),
+        help="also the human model's update with its forward and loss compiled",
+    )
     args = parser.parse_args()
     warnings.filterwarnings("ignore")
     torch.set_num_threads(1)
@@ -124,6 +133,21 @@ def main() -> None:
             loss = human_model_loss(out, feedback[rows], run_dims=1)
             grads = torch.autograd.grad(loss.sum(), leaves)
             adam.step(torch.arange(net.num_runs), grads, stacked=True)
+
+    def hm_loss(leaves: list[torch.Tensor]) -> torch.Tensor:
+        return human_model_loss(human_models(leaves, obs, action), feedback, run_dims=1).sum()
+
+    compiled_loss = torch.compile(hm_loss, mode=args.compile) if args.compile else None
+
+    def human_model_update_compiled() -> None:
+        leaves = human_models.leaves(None)
+        grads = torch.autograd.grad(compiled_loss(leaves), leaves)
+        hm_adam.step(runs, grads, stacked=True)
+
+    if compiled_loss is not None:
+        start = time.perf_counter()
+        human_model_update_compiled()  # compiles
+        print(f"torch.compile(mode={args.compile!r}): {time.perf_counter() - start:.1f} s")
 
     def adam_only() -> None:
         hm_adam.step(runs, hm_grads, stacked=True)
@@ -176,6 +200,10 @@ def main() -> None:
             table.setdefault(stacked_name, []).append(
                 per_call(human_model_update_in_stacks, args.calls)
             )
+        if compiled_loss is not None:
+            table.setdefault("human model, compiled", []).append(
+                per_call(human_model_update_compiled, args.calls)
+            )
         line = "  ".join(f"{k} {v[-1] * 1e3:6.2f} ms" for k, v in table.items())
         print(f"rep {rep + 1}: {line}  | load avg {load()}", flush=True)
 
@@ -203,6 +231,12 @@ def main() -> None:
         ratios = [c / w for c, w in zip(table[stacked_name], table["human model"])]
         print(
             f"{stacked_name} / all {n} in one stack: {statistics.median(ratios):.2f} "
+            f"[{min(ratios):.2f}-{max(ratios):.2f}]"
+        )
+    if compiled_loss is not None:
+        ratios = [c / w for c, w in zip(table["human model, compiled"], table["human model"])]
+        print(
+            f"human model, compiled ({args.compile}) / eager: {statistics.median(ratios):.2f} "
             f"[{min(ratios):.2f}-{max(ratios):.2f}]"
         )
     hm_matmul = med("human model") - med("of which Adam")
