@@ -7,9 +7,9 @@ vendor: on an AMD CPU it takes a generic path for the small products of these
 networks (mini-batches of 20 rows), even where the CPU has the instruction set of
 the tuned path. MKL reads the vendor from one internal function,
 ``mkl_serv_intel_cpu_true``; a shared library that defines it to return 1, loaded
-first with ``LD_PRELOAD``, makes MKL take the tuned path. No MKL setting does this
-in the MKL torch ships (``MKL_ENABLE_INSTRUCTIONS`` and ``MKL_CBWR`` change nothing
-measurable here), so this script builds that library with the system C compiler.
+first with ``LD_PRELOAD``, makes MKL take the tuned path. The MKL settings tried here
+(``MKL_ENABLE_INSTRUCTIONS=AVX2``, ``MKL_CBWR=AVX2`` or ``AVX512``, one run each) gave no
+consistent gain, so this script builds that library with the system C compiler.
 
 Each repetition runs ``bench_update_floor.py --repeats 1`` twice as fresh
 processes, one after the other: with MKL's own choice and with the override. It
