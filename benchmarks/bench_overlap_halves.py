@@ -9,8 +9,8 @@ times, side by side in each repetition, ms per step of the N envs:
 
 * ``bare``: the N envs with the teacher transform in this process, random actions
   (``bench_seeds.py``'s bare loop);
-* ``worker's work here``: what the worker does per step (step, oracle, the writes into
-  shared memory), made in this process: the worker's half without the hand-over;
+* ``worker's work here``: what the worker does per step (``serve_command``: step, oracle,
+  the writes into shared memory), made in this process: its half without the hand-over;
 * ``worker, alone``: :class:`~torchrl_coach.envs.env_worker.EnvWorker`'s round trip
   (send the action, wait for the step) with this process idle meanwhile;
 * ``worker, beside products``: the same round trip while this process computes
@@ -30,7 +30,7 @@ import warnings
 import torch
 from bench_seeds import bare, config, load
 
-from torchrl_coach.envs.env_worker import EXPERT_ACTION_KEY, EnvWorker
+from torchrl_coach.envs.env_worker import EXPERT_ACTION_KEY, EnvWorker, serve_command, slot_views
 from torchrl_coach.runs.many_seeds import build_vectorized_run
 
 
@@ -46,22 +46,17 @@ def main() -> None:
     cfg = config(f"num_seeds={args.seeds}")
     run = build_vectorized_run(cfg)
     spec, oracle = run.env.action_spec, run.teacher.oracle
-    # the worker's body (``env_worker._serve``), here: its own envs, written into a shared slot
+    # the worker's own code for a command (``env_worker.serve_command``), in this process:
+    # its own envs, written into a shared slot
     env = run.env_factory()
     slot = env.fake_tensordict().clone()
     slot.set(EXPERT_ACTION_KEY, torch.zeros_like(slot.get("action")))
-    slot.share_memory_()
-    shared_next, shared_root = slot.get("next"), slot.exclude("action", "next")
-    state = {"root": env.reset()}
+    views = slot_views(slot.share_memory_())
+    state = {"root": serve_command(env, None, views, oracle, reset=True)}
 
     def worker_work() -> None:
-        root = state["root"]
-        root.set("action", spec.rand())
-        step, root = env.step_and_maybe_reset(root)
-        shared_next.update_(step.get("next"))
-        root.set(EXPERT_ACTION_KEY, oracle.action(root))
-        shared_root.update_(root)
-        state["root"] = root
+        views[0].copy_(spec.rand())  # as send_step writes the action into the slot
+        state["root"] = serve_command(env, state["root"], views, oracle, reset=False)
 
     x = torch.randn(args.seeds, 20, 128, requires_grad=True)
     w = torch.randn(args.seeds, 128, 128, requires_grad=True)

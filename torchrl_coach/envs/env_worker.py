@@ -56,6 +56,37 @@ _STEP, _RESET, _CLOSE = b"s", b"r", b"c"
 _OK, _ERROR = b"k", b"e"
 
 
+def slot_views(slot: TensorDictBase) -> tuple[torch.Tensor, TensorDictBase, TensorDictBase]:
+    """A slot's action, its ``"next"`` and the rest: views, so writes land in the slot."""
+    return slot.get("action"), slot.get("next"), slot.exclude("action", "next")
+
+
+def serve_command(
+    env: EnvBase,
+    root: TensorDictBase | None,
+    views: tuple[torch.Tensor, TensorDictBase, TensorDictBase],
+    oracle: Oracle | None,
+    *,
+    reset: bool,
+) -> TensorDictBase:
+    """What the worker does for one step (or reset) command; returns the env's new root.
+
+    The step's ``"next"`` and the state that follows (with the oracle's action for it)
+    are written into the slot whose :func:`slot_views` are ``views``.
+    """
+    action, shared_next, shared_root = views
+    if reset:
+        root = env.reset()
+    else:
+        root.set("action", action.clone())
+        step, root = env.step_and_maybe_reset(root)
+        shared_next.update_(step.get("next"))
+    if oracle is not None:
+        root.set(EXPERT_ACTION_KEY, oracle.action(root))
+    shared_root.update_(root)
+    return root
+
+
 def _serve(
     conn,
     env_factory: Callable[[], EnvBase],
@@ -73,8 +104,7 @@ def _serve(
         conn.send_bytes(_ERROR + traceback.format_exc().encode())
         return
     conn.send_bytes(_OK)
-    # views: writes land in shared memory
-    views = [(s.get("action"), s.get("next"), s.exclude("action", "next")) for s in slots]
+    views = [slot_views(s) for s in slots]
     root = None
     while True:
         message = conn.recv_bytes()
@@ -84,16 +114,7 @@ def _serve(
                 env.close()
                 conn.send_bytes(_OK)
                 return
-            action, shared_next, shared_root = views[slot[0]]
-            if command == _RESET:
-                root = env.reset()
-            else:
-                root.set("action", action.clone())
-                step, root = env.step_and_maybe_reset(root)
-                shared_next.update_(step.get("next"))
-            if oracle is not None:
-                root.set(EXPERT_ACTION_KEY, oracle.action(root))
-            shared_root.update_(root)
+            root = serve_command(env, root, views[slot[0]], oracle, reset=command == _RESET)
         except Exception as err:  # e.g. a non-finite action: the env refused the step
             conn.send_bytes(_ERROR + f"{type(err).__name__}: {err}".encode())
             continue
