@@ -90,7 +90,7 @@ def main() -> None:
         flush=True,
     )
     for rep in range(args.repeats):
-        record("bare", bare(cfg, args.steps))
+        record("bare", bare(cfg, args.steps)[0])
         start = time.perf_counter()
         for _ in range(args.steps):
             worker_work()

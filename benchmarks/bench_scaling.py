@@ -41,7 +41,7 @@ def measure(n: int, phases: list[str], steps: int, method: str, overrides: list[
         torch.set_num_threads(1)
         cfg = config(f"method={method}", f"num_seeds={n}", "seed=0", *overrides)
         if phase == "bare":
-            seconds = bare(cfg, steps)
+            seconds, _ = bare(cfg, steps)
         else:
             seconds, _ = train(cfg, steps, overlap=phase == "overlap")
         peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss

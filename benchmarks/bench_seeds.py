@@ -61,33 +61,39 @@ def load() -> str:
     return " ".join(f"{x:.1f}" for x in os.getloadavg())
 
 
-def bare(cfg, steps: int) -> float:
-    """Seconds for ``steps`` steps of the batched envs + teacher, random actions."""
+def bare(cfg, steps: int) -> tuple[float, int]:
+    """Seconds for ``steps`` steps of the batched envs + teacher, random actions; and
+    how many episodes ended (each one a Meta-World reset)."""
     run = build_vectorized_run(cfg)
     env, spec = run.env, run.env.action_spec
     td = env.reset()
     td["action"] = spec.rand()
     _, td = env.step_and_maybe_reset(td)
+    episodes = 0
     start = time.perf_counter()
     for _ in range(steps):
         td["action"] = spec.rand()
-        _, td = env.step_and_maybe_reset(td)
+        data, td = env.step_and_maybe_reset(td)
+        episodes += int(data["next", "done"].sum())
     elapsed = time.perf_counter() - start
     run.close()
-    return elapsed
+    return elapsed, episodes
 
 
 def train(cfg, steps: int, overlap: bool) -> tuple[float, dict[str, float]]:
     """Seconds for ``steps`` steps of many-seeds training; and what share of the
-    seed-steps were corrected and made a batch update."""
+    seed-steps were corrected and made a batch update, and how many episodes ended
+    (a policy that succeeds ends its episodes early, so its envs reset more often than
+    the bare loop's)."""
     run = build_vectorized_run(cfg)
     driver = VectorizedSteps(run, steps + 1, overlap=overlap)
     it = iter(driver)
     next(it)
     timeit.reset()
+    episodes = 0
     start = time.perf_counter()
-    for _ in it:
-        pass
+    for data, _ in it:
+        episodes += int(data["next", "done"].sum())
     elapsed = time.perf_counter() - start
     driver.shutdown()
     run.close()
@@ -96,6 +102,7 @@ def train(cfg, steps: int, overlap: bool) -> tuple[float, dict[str, float]]:
     shares = {
         "corrected": float(counts["corrections"].sum()) / seed_steps,
         "batch": float(batch.sum()) / seed_steps,
+        "episodes": episodes,
     }
     return elapsed, shares
 
@@ -151,11 +158,13 @@ def main() -> None:
             # Each phase at the same thread count (closing a batched env raises it).
             torch.set_num_threads(args.threads)
             bare_method = "d_coach" if args.method == "hg_dagger" else args.method
-            t_bare = bare(config(f"method={bare_method}", *overrides[1:]), args.steps)
+            t_bare, bare_episodes = bare(
+                config(f"method={bare_method}", *overrides[1:]), args.steps
+            )
             per_step.setdefault((n, "bare"), []).append(t_bare * ms)
-            line = f"rep {rep + 1} N={n:3d}  bare {t_bare * ms:7.2f} ms/step"
+            line = f"rep {rep + 1} N={n:3d}  bare {t_bare * ms:7.2f} ms/step ({bare_episodes} ep)"
             if args.parallel:  # measured and dropped as the default: see docs/vectorized.md
-                t_par = bare(
+                t_par, _ = bare(
                     config(f"method={bare_method}", *overrides[1:], "batched_env=parallel"),
                     args.steps,
                 )
@@ -165,7 +174,9 @@ def main() -> None:
                 t, shares = train(config(*overrides), args.steps, overlap=name == "overlap")
                 ratios.setdefault((n, name), []).append(t / t_bare)
                 per_step.setdefault((n, name), []).append(t * ms)
-                line += f"  {name} {t * ms:7.2f} ms/step ({t / t_bare:4.2f}x)"
+                line += (
+                    f"  {name} {t * ms:7.2f} ms/step ({t / t_bare:4.2f}x, {shares['episodes']} ep)"
+                )
             if args.plain and n == 1:
                 torch.set_num_threads(args.threads)
                 t_plain = plain(config(*overrides[:1], "seed=0", *args.set), args.steps)

@@ -190,7 +190,7 @@ def main() -> None:
     }
     stacked_name = f"human model in stacks of {args.chunk}"
     for rep in range(args.repeats):
-        table["bare"].append(bare(cfg, args.env_steps) / args.env_steps)
+        table["bare"].append(bare(cfg, args.env_steps)[0] / args.env_steps)
         table["human model"].append(per_call(human_model_update, args.calls))
         table["of which Adam"].append(per_call(adam_only, args.calls))
         table["policy"].append(per_call(policy_update, args.calls))
