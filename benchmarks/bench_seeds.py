@@ -17,6 +17,10 @@ a change of the machine's load touches all of them alike):
 * ``overlap``: the same with ``overlap=true``: the envs and their oracles in
   a worker process, the updates of the same step here (needs a free second
   core to be faster).
+* with ``--bare-oracle`` also the bare loop with the oracle acting: its episodes
+  end at success, so its envs reset as often as those of a policy that has
+  learned the task (a Meta-World reset costs tens of env steps), where the
+  random actions' episodes all run to the time-out;
 * with ``--parallel`` also the bare loop through a TorchRL ``ParallelEnv``
   (one process per env: slower than ``SerialEnv`` on 2 cores);
 * with ``--plain`` and N = 1 also the single-run recipe's loop (collector +
@@ -61,18 +65,30 @@ def load() -> str:
     return " ".join(f"{x:.1f}" for x in os.getloadavg())
 
 
-def bare(cfg, steps: int) -> tuple[float, int]:
-    """Seconds for ``steps`` steps of the batched envs + teacher, random actions; and
-    how many episodes ended (each one a Meta-World reset)."""
+def bare(cfg, steps: int, actor: str = "random") -> tuple[float, int]:
+    """Seconds for ``steps`` steps of the batched envs + teacher, random actions (or, with
+    ``actor="oracle"``, the oracle's action clipped to the action box); and how many
+    episodes ended (each one a Meta-World reset)."""
     run = build_vectorized_run(cfg)
     env, spec = run.env, run.env.action_spec
+    if actor == "oracle":
+        oracle = run.teacher.oracle
+        low, high = spec.space.low, spec.space.high
+
+        def act(td):
+            return oracle.action(td).clamp(low, high)
+    else:
+
+        def act(td):
+            return spec.rand()
+
     td = env.reset()
-    td["action"] = spec.rand()
+    td["action"] = act(td)
     _, td = env.step_and_maybe_reset(td)
     episodes = 0
     start = time.perf_counter()
     for _ in range(steps):
-        td["action"] = spec.rand()
+        td["action"] = act(td)
         data, td = env.step_and_maybe_reset(td)
         episodes += int(data["next", "done"].sum())
     elapsed = time.perf_counter() - start
@@ -135,6 +151,12 @@ def main() -> None:
     parser.add_argument("--plain", action="store_true", help="N = 1: also the single-run loop")
     parser.add_argument("--parallel", action="store_true", help="also the bare ParallelEnv loop")
     parser.add_argument(
+        "--bare-oracle",
+        action="store_true",
+        help="also the bare loop with the oracle acting (its episodes end at success and its "
+        "envs reset, as a learned policy's do)",
+    )
+    parser.add_argument(
         "--set", nargs="*", default=[], help="config overrides, e.g. teacher.alpha=0.4"
     )
     args = parser.parse_args()
@@ -169,6 +191,12 @@ def main() -> None:
                     args.steps,
                 )
                 line += f"  bare-parallel {t_par * ms:7.2f} ms/step"
+            if args.bare_oracle:
+                t_oracle, oracle_episodes = bare(
+                    config(f"method={bare_method}", *overrides[1:]), args.steps, actor="oracle"
+                )
+                per_step.setdefault((n, "bare-oracle"), []).append(t_oracle * ms)
+                line += f"  bare-oracle {t_oracle * ms:7.2f} ms/step ({oracle_episodes} ep)"
             for name in drivers:
                 torch.set_num_threads(args.threads)
                 t, shares = train(config(*overrides), args.steps, overlap=name == "overlap")
@@ -196,11 +224,10 @@ def main() -> None:
         for name in sorted(totals):
             print(f"  {name:28s} {per_call[name] * 1e3:8.3f} ms/call  {totals[name]:8.2f} s")
     print(f"\nmedian [min-max] over {args.repeats} repetitions; load avg now {load()}")
-    print(
-        "| N | bare (ms/step) | "
-        + " | ".join(f"{d} (ms/step) | {d} / bare" for d in drivers)
-        + " |"
-    )
+    if args.bare_oracle:
+        for n in args.seeds:
+            print(f"N={n}: bare-oracle {spread(per_step[(n, 'bare-oracle')])} ms/step")
+    print("| N | bare (ms/step) |" + "".join(f" {d} (ms/step) | {d} / bare |" for d in drivers))
     print("|---|---|" + "---|---|" * len(drivers))
     for n in args.seeds:
         cells = [spread(per_step[(n, "bare")])]
