@@ -3,12 +3,13 @@
 import functools
 import os
 import signal
+import threading
 
 import pytest
 import torch
 
 from torchrl_coach.envs import make_env
-from torchrl_coach.envs.env_worker import EnvWorker
+from torchrl_coach.envs.env_worker import EnvWorker, worker_start_method
 
 FACTORY = functools.partial(make_env, "plate-slide", seed=3, observation="relative")
 
@@ -23,7 +24,15 @@ def worker():
         yield w
 
 
-def test_worker_steps_like_the_env(worker):
+@pytest.fixture(scope="module")
+def spawned_worker():
+    with EnvWorker(FACTORY, FACTORY().fake_tensordict(), start_method="spawn") as w:
+        yield w
+
+
+@pytest.mark.parametrize("which", ["worker", "spawned_worker"])
+def test_worker_steps_like_the_env(which, request):
+    worker = request.getfixturevalue(which)
     env = FACTORY()
     root, local = worker.reset(), env.reset()
     assert torch.equal(root["state"], local["state"])
@@ -79,3 +88,34 @@ def test_a_steps_views_stay_valid_while_the_following_step_is_computed(worker):
     following_next, _ = worker.recv_step()
     assert (step_next == kept_next).all() and (root == kept_root).all()
     assert not torch.equal(following_next["state"], kept_next["state"])
+
+
+def test_the_worker_is_forked_only_from_a_process_with_one_python_thread():
+    assert worker_start_method() == "fork"  # pytest's process: one thread, no CUDA
+    release = threading.Event()
+    other = threading.Thread(target=release.wait)
+    other.start()
+    try:
+        # a lock the other thread might hold while forking would stay locked in the child
+        assert worker_start_method() == "spawn"
+        with EnvWorker(FACTORY, FACTORY().fake_tensordict()) as w:
+            assert w.start_method == "spawn"
+            assert torch.isfinite(w.reset()["observation"]).all()
+    finally:
+        release.set()
+        other.join()
+
+
+def test_a_forked_worker_ends_on_sigterm_whatever_the_parent_handles():
+    # a run's StopRequest handles SIGTERM by setting a flag; the forked worker must not
+    # inherit that, or terminate() would leave it running
+    previous = signal.signal(signal.SIGTERM, lambda *_: None)
+    try:
+        w = EnvWorker(FACTORY, FACTORY().fake_tensordict())
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    assert w.start_method == "fork"
+    w.process.terminate()
+    w.process.join(10)
+    assert w.process.exitcode == -signal.SIGTERM
+    w.close()

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import contextlib
 import signal
+import threading
 import traceback
 from collections.abc import Callable, Iterator
 from typing import Any
@@ -54,6 +55,25 @@ EXPERT_ACTION_KEY = "expert_action"
 
 _STEP, _RESET, _CLOSE = b"s", b"r", b"c"
 _OK, _ERROR = b"k", b"e"
+
+
+def worker_start_method() -> str:
+    """``"fork"`` where forking this process is safe, else ``"spawn"``.
+
+    A spawned worker imports torch, TorchRL and the simulator before it can make its env:
+    about 5 s on a 2-core machine, paid by every ``overlap=true`` run before its first step.
+    A forked one is a copy of this process, whose imports are done (PyTorch's ``DataLoader``
+    forks its workers the same way on Linux, and resets torch's own thread pools in them).
+    Forking copies only the calling thread, so a lock that another Python thread (a tracking
+    client's, a progress bar's monitor) holds at that moment would stay locked in the child,
+    and a forked child cannot use CUDA once this process has initialised it: fork only with
+    one Python thread and no CUDA context, on a platform that has fork.
+    """
+    if "fork" not in mp.get_all_start_methods():
+        return "spawn"
+    if threading.active_count() > 1 or torch.cuda.is_initialized():
+        return "spawn"
+    return "fork"
 
 
 def slot_views(slot: TensorDictBase) -> tuple[torch.Tensor, TensorDictBase, TensorDictBase]:
@@ -95,6 +115,9 @@ def _serve(
 ) -> None:
     """The child process: steps its env when asked, through the shared ``slots``."""
     torch.set_num_threads(1)
+    # A forked child inherits the parent's handlers; a Python-level SIGTERM handler (a run's
+    # StopRequest) would only set a flag in this copy, and terminate() would not end it.
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     # Ctrl-C reaches the whole process group: the parent finishes its step (with this
     # worker's answer), saves the run and closes the worker.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -145,14 +168,17 @@ class EnvWorker:
     Clone what must be kept longer.
 
     Args:
-        env_factory: makes the env in the child; must be picklable (the child
-            is spawned, not forked, so that no thread or rendering context of
-            this process is copied into it).
+        env_factory: makes the env in the child; picklable where the child is
+            spawned (see ``start_method``).
         template: the layout of one step, with ``"action"`` and ``"next"``.
         oracle: a stateless oracle (picklable) whose action for each state
             the worker returns is computed in the child and written at
             :data:`EXPERT_ACTION_KEY` of that state.
         timeout: seconds to wait for the child to start.
+        start_method: how the child starts: ``"fork"`` (a copy of this process, ready in
+            milliseconds), ``"spawn"`` (a fresh interpreter that imports torch, TorchRL and
+            the simulator again: seconds) or ``None``, the default: ``"fork"`` where it is
+            safe (see :func:`worker_start_method`), else ``"spawn"``.
 
     Raises:
         RuntimeError: the child died or failed to make its env.
@@ -167,6 +193,7 @@ class EnvWorker:
         *,
         oracle: Oracle | None = None,
         timeout: float = 120.0,
+        start_method: str | None = None,
     ) -> None:
         template = template.clone()
         self.computes_oracle = oracle is not None
@@ -180,7 +207,8 @@ class EnvWorker:
             (dict(s.get("next").items()), dict(s.exclude("action", "next").items()))
             for s in self.slots
         ]
-        ctx = mp.get_context("spawn")
+        self.start_method = start_method or worker_start_method()
+        ctx = mp.get_context(self.start_method)
         self._conn, child = ctx.Pipe()
         self.process = ctx.Process(
             target=_serve, args=(child, env_factory, self.slots, oracle), daemon=True
