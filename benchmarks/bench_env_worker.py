@@ -10,12 +10,18 @@ In one run, on plate-slide with a fixed action, milliseconds per step of:
 A round trip above (1) is the exchange's cost; where it exceeds (1) twice over,
 overlapping the step with the updates cannot pay for itself.
 
+Then the seconds from ``EnvWorker(...)`` to its first reset, with the child forked (the
+default where :func:`~torchrl_coach.envs.env_worker.worker_start_method` finds it safe)
+and spawned (a fresh interpreter importing torch, TorchRL and Meta-World), ``--starts``
+times each, alternating: every ``overlap=true`` run pays this once before its first step.
+
     python benchmarks/bench_env_worker.py --steps 2000
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
 import time
 from functools import partial
 
@@ -37,6 +43,7 @@ def per_step(step, steps: int) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--steps", type=int, default=2000)
+    parser.add_argument("--starts", type=int, default=3)
     args = parser.parse_args()
     torch.set_num_threads(1)
     factory = partial(make_env, "plate-slide", seed=0, observation="relative")
@@ -75,6 +82,21 @@ def main() -> None:
         f"(2) EnvWorker round trip         : {worker_ms:.3f} ms/step ({worker_ms / direct_ms:.2f}x)"
     )
     print(f"(3) AsyncEnvPool (shm) round trip: {pool_ms:.3f} ms/step ({pool_ms / direct_ms:.2f}x)")
+
+    starts: dict[str, list[float]] = {"fork": [], "spawn": []}
+    for _ in range(args.starts):
+        for method, times in starts.items():
+            start = time.perf_counter()
+            with EnvWorker(factory, env.fake_tensordict(), start_method=method) as worker:
+                worker.reset()
+                times.append(time.perf_counter() - start)
+    for method, times in starts.items():
+        print(
+            f"start to first reset, {method:5s}: median {statistics.median(times):.2f} s "
+            f"[{min(times):.2f}-{max(times):.2f}] over {len(times)}"
+        )
+    ratio = statistics.median(starts["spawn"]) / statistics.median(starts["fork"])
+    print(f"spawn / fork: {ratio:.1f}x")
 
 
 if __name__ == "__main__":
