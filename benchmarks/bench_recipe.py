@@ -14,6 +14,12 @@ Each repetition runs, one after the other, as fresh processes (imports included)
 
 Prints each process' seconds, its ratio to the bare process of the same
 repetition, and the median and range over the repetitions.
+
+With ``--breakdown``, each repetition also runs the ``overlap=true`` recipe once more
+through a wrapper that times its parts: the imports before the recipe's ``main``, the
+env worker's start (``TrainingSteps``), the evaluations, and the loop's own
+``overlap/*`` sections (act, teacher, updates, waiting for the env), so that what is left
+of the process is the rest of the loop and the set-up.
 """
 
 from __future__ import annotations
@@ -37,6 +43,43 @@ for _ in range({steps}):
     next(loop)
 """
 
+# The recipe in this process, its parts timed with torchrl's timeit; printed as one line of
+# "name=seconds" pairs that main() parses.
+BREAKDOWN = """
+import runpy, sys, time
+start = time.perf_counter()
+import torchrl_coach.runs.experiment as experiment
+from torchrl._utils import timeit
+imports = time.perf_counter() - start
+for name in ("TrainingSteps", "evaluate"):
+    def timed(*args, _f=getattr(experiment, name), _name=name, **kwargs):
+        with timeit("recipe/" + _name):
+            return _f(*args, **kwargs)
+    setattr(experiment, name, timed)
+sys.argv = ["recipes/train.py", *{args!r}]
+try:
+    runpy.run_path("recipes/train.py", run_name="__main__")
+except SystemExit:
+    pass
+parts = {{"imports": imports, **timeit.todict(percall=False)}}
+parts["process"] = time.perf_counter() - start
+print("BREAKDOWN " + " ".join(f"{{k}}={{v:.3f}}" for k, v in parts.items()))
+"""
+
+
+def breakdown(args: list[str], env: dict[str, str]) -> dict[str, float]:
+    """Seconds of each timed part of one recipe process (see the module's docstring)."""
+    out = subprocess.run(
+        [sys.executable, "-c", BREAKDOWN.format(args=args)],
+        check=True,
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+    ).stdout
+    line = next(x for x in out.splitlines() if x.startswith("BREAKDOWN "))
+    return {k: float(v) for k, v in (kv.split("=") for kv in line.split()[1:])}
+
 
 def timed(cmd: list[str], env: dict[str, str]) -> float:
     start = time.perf_counter()
@@ -49,6 +92,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=10000)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--method", default="bd_coach")
+    parser.add_argument("--breakdown", action="store_true")
     args = parser.parse_args()
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "osmesa")}
     here = str(Path(__file__).resolve().parent)
@@ -58,6 +102,7 @@ def main() -> None:
         f"load avg: {' '.join(f'{x:.1f}' for x in os.getloadavg())}",
         flush=True,
     )
+    parts: dict[str, list[float]] = {}
     ratios: dict[str, list[float]] = {"recipe": [], "recipe, overlap": []}
     seconds: dict[str, list[float]] = {"bare": [], **{k: [] for k in ratios}}
     for rep in range(args.repeats):
@@ -73,6 +118,17 @@ def main() -> None:
             t_bare = timed(bare, env)
             t_recipe = timed(recipe, env)
             t_overlap = timed([*recipe[:-1], "overlap=true", f"hydra.run.dir={tmp}/overlap"], env)
+            if args.breakdown:
+                timed_parts = breakdown(
+                    [*recipe[2:-1], "overlap=true", f"hydra.run.dir={tmp}/breakdown"], env
+                )
+                for key, value in timed_parts.items():
+                    parts.setdefault(key, []).append(value)
+                print(
+                    f"rep {rep + 1} breakdown (overlap=true), s: "
+                    + "  ".join(f"{k} {v:.1f}" for k, v in timed_parts.items()),
+                    flush=True,
+                )
         for key, t in (("bare", t_bare), ("recipe", t_recipe), ("recipe, overlap", t_overlap)):
             seconds[key].append(t)
         ratios["recipe"].append(t_recipe / t_bare)
@@ -92,6 +148,19 @@ def main() -> None:
             r = ratios[key]
             line += f"   {statistics.median(r):.2f}x [{min(r):.2f}-{max(r):.2f}]"
         print(line)
+    if parts:
+        print("\noverlap=true, where the process' seconds went, median [min-max]:")
+        for key, values in parts.items():
+            print(
+                f"  {key:26s} {statistics.median(values):6.1f} [{min(values):.1f}-{max(values):.1f}]"
+            )
+        rest = [
+            p - sum(v[i] for k, v in parts.items() if k != "process")
+            for i, p in enumerate(parts["process"])
+        ]
+        print(
+            f"  {'the rest':26s} {statistics.median(rest):6.1f} [{min(rest):.1f}-{max(rest):.1f}]"
+        )
 
 
 if __name__ == "__main__":
