@@ -266,3 +266,18 @@ def test_hg_dagger_runs_carry_no_e_or_k_and_are_drawn(tmp_path):
     assert plot.returncode == 0, plot.stderr
     assert (tmp_path / "fig" / "x.png").stat().st_size > 1000
     assert (tmp_path / "p_success.png").stat().st_size > 1000
+
+
+def test_runs_of_another_buffer_sampling_rate_are_a_group_one_factor_apart(tmp_path):
+    from compare import one_factor_apart
+
+    from torchrl_coach.runs.results import group_of
+
+    for name, b in (("thesis", 10), ("often", 2)):
+        fake_run(tmp_path / name, "bd_coach", [0.0])
+        config = tmp_path / name / "config.yaml"
+        OmegaConf.save(OmegaConf.merge(OmegaConf.load(config), {"buffer_sampling_rate": b}), config)
+    often, thesis = group_of(tmp_path / "often"), group_of(tmp_path / "thesis")
+    assert "b " not in thesis.condition  # the thesis' b is not named
+    assert often.condition == thesis.condition.replace("K=15000", "K=15000, b 2")
+    assert one_factor_apart(often, thesis) == "with b 2 minus without"

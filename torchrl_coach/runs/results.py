@@ -26,6 +26,9 @@ from torchrl_coach.runs.wandb_runs import WandbRun
 from torchrl_coach.settings import teacher_as_saved
 from torchrl_coach.teachers.simulated import DEFAULT_EPSILON, THESIS_ALPHA, THESIS_TAU
 
+#: b, a batch update every b steps: Table 4.1 of the thesis.
+THESIS_BUFFER_SAMPLING_RATE = 10
+
 #: A run folder, or a run read from W&B (an offline run file or a CSV export)
 Run = Path | WandbRun
 
@@ -126,6 +129,9 @@ def group_of(run: Run) -> Group:
         parts = []
     if cfg.method.name == "bd_coach" and cfg.get("human_model_feedback") == "rounded":
         parts.append("rounded H")  # the ablation of BD-COACH's batch labels
+    b = int(cfg.get("buffer_sampling_rate", THESIS_BUFFER_SAMPLING_RATE))
+    if cfg.method.name in ("d_coach", "bd_coach", "hg_dagger") and b != THESIS_BUFFER_SAMPLING_RATE:
+        parts.append(f"b {b}")  # named only where it is not the thesis' (as epsilon below)
     if not str(cfg.env.name).startswith("kuka"):
         parts.append(str(cfg.observation))
     oracle_action = oracle_action_of(cfg)
