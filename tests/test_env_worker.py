@@ -3,6 +3,7 @@
 import functools
 import os
 import signal
+import sys
 import threading
 
 import pytest
@@ -90,6 +91,7 @@ def test_a_steps_views_stay_valid_while_the_following_step_is_computed(worker):
     assert not torch.equal(following_next["state"], kept_next["state"])
 
 
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="forks only on Linux")
 def test_the_worker_is_forked_only_from_a_process_with_one_python_thread():
     assert worker_start_method() == "fork"  # pytest's process: one thread, no CUDA
     release = threading.Event()
@@ -106,6 +108,12 @@ def test_the_worker_is_forked_only_from_a_process_with_one_python_thread():
         other.join()
 
 
+def test_other_platforms_spawn(monkeypatch):
+    monkeypatch.setattr(sys, "platform", "darwin")
+    assert worker_start_method() == "spawn"
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="forks only on Linux")
 def test_a_forked_worker_ends_on_sigterm_whatever_the_parent_handles():
     # a run's StopRequest handles SIGTERM by setting a flag; the forked worker must not
     # inherit that, or terminate() would leave it running

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import contextlib
 import signal
+import sys
 import threading
 import traceback
 from collections.abc import Callable, Iterator
@@ -61,15 +62,17 @@ def worker_start_method() -> str:
     """``"fork"`` where forking this process is safe, else ``"spawn"``.
 
     A spawned worker imports torch, TorchRL and the simulator before it can make its env:
-    about 5 s on a 2-core machine, paid by every ``overlap=true`` run before its first step.
+    about 4 s on a 2-core machine (``benchmarks/bench_env_worker.py``), paid by every
+    ``overlap=true`` run before its first step.
     A forked one is a copy of this process, whose imports are done (PyTorch's ``DataLoader``
     forks its workers the same way on Linux, and resets torch's own thread pools in them).
     Forking copies only the calling thread, so a lock that another Python thread (a tracking
     client's, a progress bar's monitor) holds at that moment would stay locked in the child,
     and a forked child cannot use CUDA once this process has initialised it: fork only with
-    one Python thread and no CUDA context, on a platform that has fork.
+    one Python thread and no CUDA context, and only on Linux (macOS has fork, but its system
+    libraries are not fork-safe, which is why Python spawns there by default).
     """
-    if "fork" not in mp.get_all_start_methods():
+    if not sys.platform.startswith("linux"):
         return "spawn"
     if threading.active_count() > 1 or torch.cuda.is_initialized():
         return "spawn"
