@@ -16,7 +16,8 @@ Prints each process' seconds, its ratio to the bare process of the same
 repetition, and the median and range over the repetitions.
 
 With ``--breakdown``, each repetition also runs the ``overlap=true`` recipe once more
-through a wrapper that times its parts: the imports before the recipe's ``main``, the
+through a wrapper that times its parts: importing torch, TorchRL and the library
+(``torchrl_coach.runs.experiment``; Hydra's imports fall in the rest), the
 env worker's start (``TrainingSteps``), the evaluations, and the loop's own
 ``overlap/*`` sections (act, teacher, updates, waiting for the env), so that what is left
 of the process is the rest of the loop and the set-up.
