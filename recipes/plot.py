@@ -209,7 +209,9 @@ def save_figure(fig, path: Path, rect: tuple[float, float, float, float] | None 
     (the rest is left to a figure legend)."""
     fig.tight_layout(rect=rect)
     for suffix in (".png", ".pdf"):
-        fig.savefig(path.with_name(path.name + suffix), dpi=130)
+        # "tight" grows the saved image to a figure legend wider than the panels (long
+        # condition labels) instead of clipping it at the figure's edge.
+        fig.savefig(path.with_name(path.name + suffix), dpi=130, bbox_inches="tight")
     plt.close(fig)
 
 
