@@ -6,6 +6,7 @@ import importlib
 import pytest
 
 MODULES = [
+    "torchrl_coach.collectors.overlapped",
     "torchrl_coach.objectives.common",
     "torchrl_coach.trainers.adam_step",
     "torchrl_coach.data.buffer",

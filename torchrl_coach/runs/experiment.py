@@ -19,15 +19,15 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
-from torchrl.collectors import Collector
+from torchrl.collectors import BaseCollector, Collector
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.envs import EnvBase, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from torchrl_coach import settings
+from torchrl_coach.collectors import OverlappedCollector
 from torchrl_coach.data.buffer import make_correction_buffer
 from torchrl_coach.envs import ACTION_DIMS, make_env, make_oracle, task_family
-from torchrl_coach.envs.env_worker import EnvWorker, overlapped_steps
 from torchrl_coach.envs.metaworld import OBSERVATIONS
 from torchrl_coach.envs.oracle_action import check_oracle_action
 from torchrl_coach.envs.transforms.teacher import TeacherTransform
@@ -320,25 +320,29 @@ class TrainingSteps:
 
     * ``overlap=False``: a TorchRL collector of one step per batch
       (:func:`make_collector`), the updater called on each batch;
-    * ``overlap=True``: the env steps in a child process while the updates of
-      the same step run here (:mod:`torchrl_coach.envs.env_worker`); needs a second
-      free core to be faster.
+    * ``overlap=True``: :class:`~torchrl_coach.collectors.OverlappedCollector`, the
+      same one-step batches with the env stepping in a child process while the
+      updates of the same step run here; needs a second free core to be faster.
     """
 
     def __init__(self, run: Run, total_steps: int, *, overlap: bool = False) -> None:
-        self.worker: EnvWorker | None = None
-        self.collector: Collector | None = None
+        self.collector: BaseCollector
         if overlap:
             if run.env_factory is None:
                 raise ValueError("overlap=True needs run.env_factory to make the env in a worker.")
             # a simulated teacher's oracle runs in the worker, beside the env it reads
             oracle = run.teacher.oracle if isinstance(run.teacher, SimulatedTeacher) else None
-            self.worker = EnvWorker(
-                run.env_factory, run.env.base_env.fake_tensordict(), oracle=oracle
+            collector = OverlappedCollector(
+                run.env_factory,
+                run.policy,
+                run.teacher,
+                total_frames=total_steps,
+                on_step=run.updater.step,
+                template=run.env.base_env.fake_tensordict(),
+                oracle=oracle,
             )
-            self._steps = overlapped_steps(
-                self.worker, run.policy, run.teacher, run.updater.step, total_steps
-            )
+            self.collector = collector
+            self._steps = ((data, collector.last_update) for data in collector)
         else:
             self.collector = make_collector(run, total_steps)
             self._steps = ((data, run.updater.step(data)) for data in self.collector)
@@ -347,11 +351,8 @@ class TrainingSteps:
         return iter(self._steps)
 
     def shutdown(self) -> None:
-        if self.collector is not None:
-            self.collector.shutdown()
-        if self.worker is not None:
-            self._steps.close()
-            self.worker.close()
+        self._steps.close()
+        self.collector.shutdown()
 
 
 @torch.no_grad()

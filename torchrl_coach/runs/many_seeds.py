@@ -17,8 +17,8 @@ evaluation live in the recipe, ``recipes/_many_seeds.py``):
   ``models.pt`` and the stacked checkpoint.
 
 **Overlap.** With ``overlap=True`` the ``N`` envs and their oracles step in a
-child process (:class:`~torchrl_coach.envs.env_worker.EnvWorker`, the one-run
-worker: it steps whatever env its factory makes, here the same ``SerialEnv``)
+child process (:class:`~torchrl_coach.collectors.OverlappedCollector`, the one-run
+collector: its worker steps whatever env its factory makes, here the same ``SerialEnv``)
 while this process makes the stacked updates of the same step. The argument of
 :mod:`torchrl_coach.envs.env_worker` holds run by run: the updates of step
 ``t`` read only ``s_t``, ``a_t`` and ``h_t``, the envs' step ``t`` reads only
@@ -46,9 +46,9 @@ from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torchrl._utils import timeit
 from torchrl.envs import EnvBase, ParallelEnv, SerialEnv, TransformedEnv
 
+from torchrl_coach.collectors import OverlappedCollector
 from torchrl_coach.data.stacked import StackedCorrectionBuffer, sampling_generator
 from torchrl_coach.envs import make_env
-from torchrl_coach.envs.env_worker import EnvWorker, overlapped_steps
 from torchrl_coach.envs.transforms.teacher import TeacherTransform
 from torchrl_coach.modules.models import make_human_model, make_policy
 from torchrl_coach.runs.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
@@ -238,18 +238,23 @@ class VectorizedSteps:
     """
 
     def __init__(self, run: VectorizedRun, total_steps: int, *, overlap: bool = False) -> None:
-        self.worker: EnvWorker | None = None
+        self.collector: OverlappedCollector | None = None
         if overlap:
             if run.acting_policy is not run.updater.policy:
                 raise ValueError("overlap=true runs the COACH methods, not an intervening teacher.")
             if not isinstance(run.teacher, SimulatedTeacher):
                 raise ValueError("overlap=true with num_seeds > 1 needs the simulated teacher.")
-            self.worker = EnvWorker(
-                run.env_factory, run.env.base_env.fake_tensordict(), oracle=run.teacher.oracle
+            collector = OverlappedCollector(
+                run.env_factory,
+                run.updater.policy,
+                run.teacher,
+                total_frames=total_steps,
+                on_step=run.updater.step,
+                template=run.env.base_env.fake_tensordict(),
+                oracle=run.teacher.oracle,
             )
-            self._steps = overlapped_steps(
-                self.worker, run.updater.policy, run.teacher, run.updater.step, total_steps
-            )
+            self.collector = collector
+            self._steps = ((data, collector.last_update) for data in collector)
         else:
             self._steps = _serial_steps(run, int(total_steps))
 
@@ -258,8 +263,8 @@ class VectorizedSteps:
 
     def shutdown(self) -> None:
         self._steps.close()
-        if self.worker is not None:
-            self.worker.close()
+        if self.collector is not None:
+            self.collector.shutdown()
 
 
 def _serial_steps(
