@@ -11,8 +11,11 @@ from torchrl_coach import SimulatedTeacher, TeacherTransform, make_policy
 from torchrl_coach.collectors import OverlappedCollector
 from torchrl_coach.envs import make_env, make_oracle
 
-FACTORY = functools.partial(make_env, "plate-slide", seed=3, observation="relative")
-STEPS = 520  # past the 500-step limit: one reset inside the worker
+# a short time limit: the steps cross several episode ends, each a reset inside the worker
+FACTORY = functools.partial(
+    make_env, "plate-slide", seed=3, observation="relative", max_episode_steps=60
+)
+STEPS = 200
 
 
 def _policy():
@@ -78,7 +81,7 @@ def test_the_batches_and_updates_are_those_of_torchrls_collector(oracle_in_worke
     collector.shutdown()
     assert teacher.oracle is oracle  # given back once the steps end
     assert len(overlapped) == len(plain) == STEPS
-    assert sum(bool(b["next", "done"]) for b in plain) >= 1
+    assert sum(bool(b["next", "done"]) for b in plain) >= 3
     for mine, theirs in zip(overlapped, plain, strict=True):
         assert theirs.batch_size == (1,) and mine.batch_size == ()  # no time dimension
         theirs = theirs[0]
