@@ -281,3 +281,17 @@ def test_runs_of_another_buffer_sampling_rate_are_a_group_one_factor_apart(tmp_p
     assert "b " not in thesis.condition  # the thesis' b is not named
     assert often.condition == thesis.condition.replace("K=15000", "K=15000, b 2")
     assert one_factor_apart(often, thesis) == "with b 2 minus without"
+
+
+def test_dagger_runs_with_more_passes_per_iteration_are_a_group_of_their_own(tmp_path):
+    from torchrl_coach.runs.results import group_of
+
+    for name, epochs in (("one", 1), ("five", 5)):
+        fake_run(tmp_path / name, "dagger", [0.0])
+        config = tmp_path / name / "config.yaml"
+        dagger = OmegaConf.load(ROOT / "configs" / "method" / "dagger.yaml").dagger
+        dagger.epochs = epochs
+        OmegaConf.save(OmegaConf.merge(OmegaConf.load(config), {"dagger": dagger}), config)
+    one, five = group_of(tmp_path / "one"), group_of(tmp_path / "five")
+    assert "epochs" not in one.condition
+    assert five.condition == one.condition.replace("p=0.5 decay", "p=0.5 decay, 5 epochs")

@@ -125,6 +125,8 @@ def group_of(run: Run) -> Group:
     elif cfg.method.name == "dagger":  # neither e nor K
         d = cfg.dagger
         parts = [f"T={d.steps_per_iteration}", f"p={d.beta} {d.beta_schedule}"]
+        if int(d.get("epochs", 1)) != 1:  # passes over the aggregate per iteration
+            parts.append(f"{d.epochs} epochs")
     elif cfg.method.name == "hg_dagger":  # neither: its data set keeps every intervention
         parts = []
     if cfg.method.name == "bd_coach" and cfg.get("human_model_feedback") == "rounded":
