@@ -60,7 +60,11 @@ def episode_pairs(run: Path, episodes: int) -> tuple[torch.Tensor, ...]:
     env = make_base_env(cfg, seed=10_000 + seed)
     # the oracle's signs at P_h = 1, without the run's teacher noise, also for a person-like run
     teacher = SimulatedTeacher(
-        make_oracle(cfg.env.name, oracle_action=str(cfg.teacher.get("oracle_action", "raw"))),
+        make_oracle(
+            cfg.env.name,
+            strategy=cfg.env.get("strategy"),
+            oracle_action=str(cfg.teacher.get("oracle_action", "raw")),
+        ),
         alpha=1.0,
         tau=0.0,
         epsilon=float(cfg.teacher.epsilon),

@@ -295,3 +295,21 @@ def test_dagger_runs_with_more_passes_per_iteration_are_a_group_of_their_own(tmp
     one, five = group_of(tmp_path / "one"), group_of(tmp_path / "five")
     assert "epochs" not in one.condition
     assert five.condition == one.condition.replace("p=0.5 decay", "p=0.5 decay, 5 epochs")
+
+
+def test_runs_of_another_kuka_strategy_are_a_group_one_factor_apart(tmp_path):
+    from compare import one_factor_apart
+
+    from torchrl_coach.runs.results import group_of
+
+    for name, strategy in (("reactive", "reactive"), ("smooth", "smooth")):
+        fake_run(tmp_path / name, "d_coach", [0.0])
+        config = tmp_path / name / "config.yaml"
+        env = {"name": "kuka-park-box", "max_episode_steps": 720, "strategy": strategy}
+        OmegaConf.save(OmegaConf.merge(OmegaConf.load(config), {"env": env}), config)
+    reactive, smooth = group_of(tmp_path / "reactive"), group_of(tmp_path / "smooth")
+    assert "strategy" not in reactive.condition  # the default is not named
+    assert smooth.condition == reactive.condition.replace(
+        "raw oracle", "raw oracle, smooth strategy"
+    )
+    assert one_factor_apart(smooth, reactive) == "with smooth strategy minus without"

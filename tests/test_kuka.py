@@ -30,13 +30,26 @@ from torchrl_coach.envs.kuka.env import (
 )
 from torchrl_coach.envs.kuka.model import (
     BASE_HEIGHT,
+    BOX_HALF,
     FLANGE_HEIGHT,
     JOINT_LIMITS,
     JOINT_NAMES,
     PARK_SLOT_Y,
     PUSH_HEIGHT,
+    PUSHER_RADIUS,
     build_mjcf,
     dh_forward_kinematics,
+)
+from torchrl_coach.envs.kuka.oracles import (
+    CONTACT_DISTANCE as CONTACT,
+)
+from torchrl_coach.envs.kuka.oracles import (
+    STRATEGIES,
+    PusherGains,
+    SmoothGains,
+    SmoothParkBoxOracle,
+    pusher_target,
+    smooth_pusher_velocity,
 )
 from torchrl_coach.teachers.simulated import SimulatedTeacher
 
@@ -294,10 +307,11 @@ def test_bad_action_is_rejected_without_touching_the_simulation(bad: torch.Tenso
 
 
 # --- oracles ---------------------------------------------------------------------------------
+@pytest.mark.parametrize("strategy", sorted(STRATEGIES))
 @pytest.mark.parametrize("task", TASKS)
-def test_oracle_succeeds_on_20_seeded_episodes(task: str) -> None:
+def test_oracle_succeeds_on_20_seeded_episodes(task: str, strategy: str) -> None:
     env = make_kuka_env(task, seed=0)
-    oracle = make_kuka_oracle(task)
+    oracle = make_kuka_oracle(task, strategy)
     successes = 0
     for seed in range(20):
         env.set_seed(seed)
@@ -309,6 +323,82 @@ def test_oracle_succeeds_on_20_seeded_episodes(task: str) -> None:
         assert actions.abs().max() <= 1.0
         successes += bool(rollout[-1]["next", "success"])
     assert successes >= 18, f"{task}: the oracle succeeded in {successes}/20 episodes"
+
+
+def _smooth_lipschitz_bound(g: SmoothGains, r_min: float) -> float:
+    """A bound on how fast :func:`smooth_pusher_velocity` changes per metre of pusher motion
+    [1/s], from its gains (box, yaw and goal fixed; the pusher at least ``r_min`` from the
+    box centre, at most 150 deg round it, the box farther than ``stop_radius`` from its goal).
+
+    A smoothstep over ``[lo, hi]`` changes by at most ``1.5 / (hi - lo)`` per unit; the angle
+    round the box by ``1 / r`` per metre; each component below is Lipschitz, so their sum
+    bounds the norm.
+    """
+    d_aligned = 1.5 / (g.align[1] - g.align[0])  # per metre of sideways error
+    d_blend = 1.5 / math.radians(g.behind_deg[1] - g.behind_deg[0]) / r_min
+    hold_max = g.move_speed
+    forward = d_aligned * (g.push_speed + hold_max) + g.stage_gain
+    slide = g.lateral_gain + d_aligned * (g.max_slide_free - g.max_slide)
+    around = g.move_speed / r_min + g.radial_gain + g.max_radial / r_min
+    behind_norm = math.hypot(max(g.push_speed, hold_max), g.max_slide_free)
+    around_norm = math.hypot(g.move_speed, g.max_radial)
+    return forward + slide + around + d_blend * (behind_norm + around_norm)
+
+
+def test_smooth_strategy_is_continuous_where_the_reactive_one_jumps() -> None:
+    """Moving the pusher by 2 mm changes the smooth strategy's velocity by at most the
+    bound its gains imply; the reactive controller's jumps between modes break that bound."""
+    gains, rng = SmoothGains(), np.random.default_rng(0)
+    r_min = BOX_HALF + PUSHER_RADIUS
+    bound = _smooth_lipschitz_bound(gains, r_min)
+    step = 2e-3
+    reactive_jumps = 0
+    for _ in range(3000):
+        box = np.array([rng.uniform(-0.1, 0.1), rng.uniform(0.45, 0.6)])
+        heading = rng.uniform(-math.pi, math.pi)
+        goal = box + rng.uniform(0.05, 0.4) * np.array([math.cos(heading), math.sin(heading)])
+        yaw = rng.uniform(-0.4, 0.4)
+        # the pusher round the box, measured from straight behind it (as the strategy does)
+        psi, r = rng.uniform(-math.radians(150), math.radians(150)), rng.uniform(r_min, 0.2)
+        behind = -np.array([math.cos(heading), math.sin(heading)])
+        side = np.array([-behind[1], behind[0]])
+        ee = box + r * (math.cos(psi) * behind - math.sin(psi) * side)
+        moved = ee + step * np.array([math.cos(a := rng.uniform(0, 2 * math.pi)), math.sin(a)])
+        v0 = smooth_pusher_velocity(ee, box, yaw, goal, gains)
+        v1 = smooth_pusher_velocity(moved, box, yaw, goal, gains)
+        # float64 arithmetic on values of order 1: rounding is far below 1e-9
+        assert np.linalg.norm(v1 - v0) <= bound * step + 1e-9
+        jump = (pusher_target(moved, box, yaw, goal, PusherGains()) - moved) - (
+            pusher_target(ee, box, yaw, goal, PusherGains()) - ee
+        )
+        reactive_jumps += np.linalg.norm(jump / CONTROL_DT) > bound * step + 1e-9
+    assert reactive_jumps > 30, reactive_jumps
+
+
+def _park_state(box_y: float, rel: tuple[float, float]) -> np.ndarray:
+    state = np.zeros(len(S))
+    state[S["box_x"]], state[S["box_y"]] = 0.0, box_y
+    state[S["ee_x"]], state[S["ee_y"]] = rel[0], box_y + rel[1]
+    state[S["goal_x"]], state[S["goal_y"]] = 0.23, PARK_SLOT_Y
+    return state
+
+
+def test_smooth_park_phase_holds_while_the_pusher_goes_round() -> None:
+    oracle = make_kuka_oracle("kuka-park-box", "smooth")
+    below, left = (0.0, -CONTACT), (-CONTACT - 0.02, 0.0)
+    # far below the row: phase 1 wherever the pusher is
+    assert oracle.phase(_park_state(PARK_SLOT_Y - 0.05, below)) == 1
+    assert oracle.phase(_park_state(PARK_SLOT_Y - 0.05, left)) == 1
+    # 2 cm short of the row: still pushing from below, but a pusher on its way round keeps
+    # phase 2 (the reactive oracle would send it back below the box)
+    assert oracle.phase(_park_state(PARK_SLOT_Y - 0.02, below)) == 1
+    assert oracle.phase(_park_state(PARK_SLOT_Y - 0.02, left)) == 2
+    assert make_kuka_oracle("kuka-park-box").phase(_park_state(PARK_SLOT_Y - 0.02, left)) == 1
+    # on the row: phase 2
+    assert oracle.phase(_park_state(PARK_SLOT_Y - 0.005, below)) == 2
+    # phase 1 pushes at full speed right up to the phase change (no creeping up to it)
+    v = oracle.velocity(_park_state(PARK_SLOT_Y - 0.009, below))
+    assert v[1] == pytest.approx(SmoothGains().push_speed, rel=0.05)
 
 
 def _constant_policy(action: torch.Tensor):
@@ -350,6 +440,15 @@ def test_registry_and_argument_checks() -> None:
         make_kuka_env("kuka-push-box", disturbanse=0.5)
     with pytest.raises(TypeError, match="gain"):
         make_kuka_oracle("kuka-push-box", gain=2.0)
+    with pytest.raises(TypeError, match="gain"):
+        make_kuka_oracle("kuka-push-box", "smooth", gain=2.0)
+    with pytest.raises(
+        ValueError, match=r"strategy='smoth': choose one of \['reactive', 'smooth'\]"
+    ):
+        make_oracle("kuka-park-box", strategy="smoth")
+    with pytest.raises(ValueError, match="one scripted policy"):
+        make_oracle("plate-slide", strategy="smooth")
+    assert isinstance(make_oracle("kuka_park_box", strategy="smooth"), SmoothParkBoxOracle)
     with pytest.raises(ValueError, match="observation"):
         make_kuka_env("kuka-push-box", observation="absolute")
     make_kuka_env("kuka-push-box", observation="relative")

@@ -123,6 +123,8 @@ TRAIN_SETTINGS = [
     ("num_threads=0", "num_threads=0"),
     ("error_magnitude=[0.1,0.2,0.3]", "3 values for 4 action dimensions"),
     ("env=kuka_push_box error_magnitude=[0.5,0.5,0.5,0.5]", "4 values for 2 action dimensions"),
+    ("env=kuka_park_box env.strategy=smoth", "env.strategy='smoth': choose one of"),
+    ("+env.strategy=smooth", "env.strategy='smooth': a Meta-World task has one scripted"),
     ("error_magnitude=abc", "error_magnitude='abc'"),
     ("error_magnitude=[]", "error_magnitude=[]"),
     ("batch_size=0", "batch_size=0"),

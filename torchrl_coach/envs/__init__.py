@@ -57,12 +57,22 @@ def make_env(
     return MetaWorldEnv(name, observation=observation, seed=seed, **kwargs)
 
 
-def make_oracle(name: str, **kwargs: Any) -> Oracle:
-    """The scripted expert of task ``name``, for :class:`~torchrl_coach.SimulatedTeacher`."""
+def make_oracle(name: str, *, strategy: str | None = None, **kwargs: Any) -> Oracle:
+    """The scripted expert of task ``name``, for :class:`~torchrl_coach.SimulatedTeacher`.
+
+    ``strategy`` chooses among a KUKA task's scripted controllers (``"reactive"``, the
+    default, or ``"smooth"``; :data:`~torchrl_coach.envs.kuka.oracles.STRATEGIES`); a
+    Meta-World task has one, its scripted policy, and accepts ``None`` only.
+    """
     if task_family(name) == "kuka":
         from torchrl_coach.envs.kuka import make_kuka_oracle
 
-        return make_kuka_oracle(name.replace("_", "-"), **kwargs)
+        return make_kuka_oracle(name.replace("_", "-"), strategy or "reactive", **kwargs)
+    if strategy is not None:
+        raise ValueError(
+            f"strategy={strategy!r}: a Meta-World task has one scripted policy; strategies "
+            "are for the KUKA tasks."
+        )
     return MetaWorldOracle(name, **kwargs)
 
 

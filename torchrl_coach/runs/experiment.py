@@ -136,6 +136,16 @@ def config_problems(cfg: DictConfig, *, min_eval_interval: int = 1) -> list[str]
 
         problems += person_teacher_problems(cfg)
     problems += noise_problems(cfg)
+    strategy = cfg.env.get("strategy")
+    if strategy is not None and family == "kuka":
+        from torchrl_coach.envs.kuka.oracles import STRATEGIES
+
+        _checked(problems, settings.choice, strategy, "env.strategy", sorted(STRATEGIES))
+    elif strategy is not None and family is not None:
+        problems.append(
+            f"env.strategy={strategy!r}: a Meta-World task has one scripted policy; "
+            "strategies are for the KUKA tasks (env=kuka_push_box, env=kuka_park_box)."
+        )
     if cfg.get("overlap", False) is True and cfg.get("batched_env", "serial") == "parallel":
         problems.append(
             "overlap=true steps the envs in one second process; batched_env=parallel steps "
@@ -191,7 +201,7 @@ def make_simulated_teacher(cfg: DictConfig, seed: int | list[int]) -> Teacher:
         *(oracle_action, cfg.teacher.alpha, cfg.teacher.tau, cfg.teacher.epsilon),
     )
     teacher = SimulatedTeacher(
-        make_oracle(cfg.env.name, oracle_action=oracle_action),
+        make_oracle(cfg.env.name, strategy=cfg.env.get("strategy"), oracle_action=oracle_action),
         alpha=float(cfg.teacher.alpha),
         tau=float(cfg.teacher.tau),
         epsilon=float(cfg.teacher.epsilon),

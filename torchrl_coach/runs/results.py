@@ -148,6 +148,9 @@ def group_of(run: Run) -> Group:
     elif teacher.get("kind") == "person":
         # its rate of noticing (P_h) sets how many corrections a training gets
         parts.append(f"person-like teacher, alpha {teacher.alpha}")
+    strategy = cfg.env.get("strategy")
+    if strategy not in (None, "reactive"):  # another scripted strategy is another teacher
+        parts.append(f"{strategy} strategy")
     if not (cfg.env.get("env_kwargs") or {}).get("observation_velocity", True):
         parts.append("no velocities")
     noise = noise_of(cfg)

@@ -161,7 +161,11 @@ def make_expert(cfg: DictConfig) -> Oracle:
     which action it reports (raw, clipped or normalized), as for
     :func:`~torchrl_coach.runs.experiment.make_simulated_teacher`.
     """
-    oracle = make_oracle(cfg.env.name, oracle_action=str(cfg.teacher.get("oracle_action", "raw")))
+    oracle = make_oracle(
+        cfg.env.name,
+        strategy=cfg.env.get("strategy"),
+        oracle_action=str(cfg.teacher.get("oracle_action", "raw")),
+    )
     # teacher.noise.action_std: Gaussian noise on the expert's labels (and actions it executes)
     return noisy_oracle(oracle, cfg.teacher.get("noise"), int(cfg.seed))
 

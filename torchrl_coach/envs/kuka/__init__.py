@@ -18,7 +18,13 @@ from torchrl_coach.envs.kuka.env import (
     KukaBoxEnv,
 )
 from torchrl_coach.envs.kuka.model import TASKS
-from torchrl_coach.envs.kuka.oracles import ORACLES, ParkBoxOracle, PushBoxOracle
+from torchrl_coach.envs.kuka.oracles import (
+    STRATEGIES,
+    ParkBoxOracle,
+    PushBoxOracle,
+    SmoothParkBoxOracle,
+    SmoothPushBoxOracle,
+)
 
 
 def _check_task(name: str) -> str:
@@ -50,10 +56,19 @@ def make_kuka_env(name: str, seed: int | None = None, **kwargs: Any) -> KukaBoxE
     return KukaBoxEnv(task, seed=seed, **kwargs)
 
 
-def make_kuka_oracle(name: str, **kwargs: Any) -> PushBoxOracle | ParkBoxOracle:
-    """The scripted teacher of KUKA task ``name`` (``action_scale`` must match the env's)."""
+def make_kuka_oracle(
+    name: str, strategy: str = "reactive", **kwargs: Any
+) -> PushBoxOracle | ParkBoxOracle | SmoothPushBoxOracle | SmoothParkBoxOracle:
+    """The scripted teacher of KUKA task ``name`` (``action_scale`` must match the env's).
+
+    ``strategy``: ``"reactive"`` (the pusher-slider controllers :class:`PushBoxOracle` and
+    :class:`ParkBoxOracle`) or ``"smooth"`` (:class:`SmoothPushBoxOracle`,
+    :class:`SmoothParkBoxOracle`: the same plan with a person's few long moves).
+    """
     task = _check_task(name)
-    cls = ORACLES[task]
+    if strategy not in STRATEGIES:
+        raise ValueError(f"strategy={strategy!r}: choose one of {sorted(STRATEGIES)}.")
+    cls = STRATEGIES[strategy][task]
     _check_kwargs("make_kuka_oracle", cls.__init__, kwargs)
     return cls(**kwargs)
 
@@ -68,6 +83,9 @@ __all__ = [
     "KukaBoxEnv",
     "ParkBoxOracle",
     "PushBoxOracle",
+    "STRATEGIES",
+    "SmoothParkBoxOracle",
+    "SmoothPushBoxOracle",
     "make_kuka_env",
     "make_kuka_oracle",
 ]

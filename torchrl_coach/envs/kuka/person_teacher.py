@@ -79,7 +79,7 @@ def make_person_teacher(cfg: DictConfig, seed: int | list[int]) -> PersonLikeTea
         raise ValueError("invalid configuration:\n  - " + "\n  - ".join(problems))
     t = cfg.teacher
     return PersonLikeTeacher(
-        make_oracle(cfg.env.name),
+        make_oracle(cfg.env.name, strategy=cfg.env.get("strategy")),
         alpha=float(t.alpha),
         tau=float(t.tau),
         onset_threshold=float(t.onset_threshold),
