@@ -7,7 +7,9 @@ Per strategy and seed: ``--iterations`` DAgger rounds of ``--episodes`` episodes
 strategy acts with probability ``0.5 ** i`` per step in round ``i``, the policy otherwise),
 after each round ``--adam-steps`` Adam steps (batch 256, lr 1e-3) on the whole aggregate,
 then ``--episodes`` greedy test episodes of the policy alone. Prints one line per round and
-the mean and range of the test success over seeds, per round.
+the mean and range of the test success over seeds, per round; first, each strategy on its own
+over 20 episodes: successes, steps per episode and reversals of its command per episode (a
+sign change of an action component between two steps, where both exceed 0.05).
 
     python benchmarks/kuka_strategy_imitation.py --task kuka-park-box --seeds 0 1 2
 """
@@ -40,6 +42,30 @@ def episode(env, oracle, net, beta: float, rng: np.random.Generator, data: list 
         if td["next", "done"].item():
             return bool(td["next", "success"].item())
         td = step_mdp(td)
+
+
+def strategy_alone(task: str, strategy: str, episodes: int = 20) -> str:
+    oracle = make_oracle(task, strategy=strategy)
+    env = make_env(task, seed=0, observation_norm=True)
+    wins, steps, reversals = 0, 0, 0
+    for _ in range(episodes):
+        td, actions = env.reset(), []
+        while True:
+            td["action"] = oracle.action(td)
+            actions.append(td["action"].numpy())
+            td = env.step(td)
+            if td["next", "done"].item():
+                break
+            td = step_mdp(td)
+        wins += bool(td["next", "success"].item())
+        a = np.array(actions)
+        signs = np.sign(np.where(np.abs(a) > 0.05, a, 0.0))
+        reversals += int((signs[1:] * signs[:-1] < 0).sum())
+        steps += len(a)
+    return (
+        f"{task} {strategy:8s} alone: {wins}/{episodes} successes, "
+        f"{steps / episodes:.1f} steps and {reversals / episodes:.1f} reversals per episode"
+    )
 
 
 def run(task: str, strategy: str, seed: int, args: argparse.Namespace) -> list[float]:
@@ -92,6 +118,8 @@ def main() -> None:
     parser.add_argument("--adam-steps", type=int, default=3000)
     args = parser.parse_args()
     torch.set_num_threads(1)
+    for strategy in args.strategies:
+        print(strategy_alone(args.task, strategy), flush=True)
     results = {s: [run(args.task, s, seed, args) for seed in args.seeds] for s in args.strategies}
     print(f"\n{args.task}: test success per round, mean [min, max] over seeds {args.seeds}")
     for strategy, rows in results.items():

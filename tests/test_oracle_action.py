@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import itertools
 import math
 import subprocess
 import sys
@@ -15,6 +16,7 @@ from hydra import compose, initialize_config_dir
 from tensordict import TensorDict
 
 from torchrl_coach.envs import make_env, make_oracle
+from torchrl_coach.envs.kuka.oracles import STRATEGIES
 from torchrl_coach.envs.oracle_action import ORACLE_ACTIONS, shape_oracle_action
 from torchrl_coach.runs.experiment import TrainingSteps, build_run, validate_config
 from torchrl_coach.teachers.simulated import SimulatedTeacher
@@ -83,9 +85,9 @@ def test_raw_teacher_corrects_a_saturated_agent_where_the_clipped_one_is_silent(
 
 def test_kuka_oracles_command_within_the_bounds():
     """With the default action scale the three settings compare the same action (to rounding)."""
-    for task in ("kuka-push-box", "kuka-park-box"):
+    for task, strategy in itertools.product(("kuka-push-box", "kuka-park-box"), STRATEGIES):
         env = make_env(task, seed=0)
-        oracles = {m: make_oracle(task, oracle_action=m) for m in ORACLE_ACTIONS}
+        oracles = {m: make_oracle(task, strategy=strategy, oracle_action=m) for m in ORACLE_ACTIONS}
         td = env.reset()
         for _ in range(100):
             a = {m: o.action(td) for m, o in oracles.items()}
