@@ -8,8 +8,9 @@ strategy acts with probability ``0.5 ** i`` per step in round ``i``, the policy 
 after each round ``--adam-steps`` Adam steps (batch 256, lr 1e-3) on the whole aggregate,
 then ``--episodes`` greedy test episodes of the policy alone. Prints one line per round and
 the mean and range of the test success over seeds, per round; first, each strategy on its own
-over 20 episodes: successes, steps per episode and reversals of its command per episode (a
-sign change of an action component between two steps, where both exceed 0.05).
+on seeds 0-59, undisturbed and with ``disturbance=1``: successes, steps per episode and
+reversals of its command per episode (a sign change of an action component between two
+steps, where both exceed 0.05).
 
     python benchmarks/kuka_strategy_imitation.py --task kuka-park-box --seeds 0 1 2
 """
@@ -24,6 +25,7 @@ import torch
 from torchrl.envs.utils import step_mdp
 
 from torchrl_coach.envs import make_env, make_oracle
+from torchrl_coach.envs.kuka import make_kuka_env
 from torchrl_coach.envs.kuka.oracles import STRATEGIES
 from torchrl_coach.modules.models import make_policy
 
@@ -44,27 +46,29 @@ def episode(env, oracle, net, beta: float, rng: np.random.Generator, data: list 
         td = step_mdp(td)
 
 
-def strategy_alone(task: str, strategy: str, episodes: int = 20) -> str:
+def strategy_alone(task: str, strategy: str) -> str:
+    """The strategy acting alone on seeds 0-59, undisturbed and with ``disturbance=1``."""
     oracle = make_oracle(task, strategy=strategy)
-    env = make_env(task, seed=0, observation_norm=True)
-    wins, steps, reversals = 0, 0, 0
-    for _ in range(episodes):
-        td, actions = env.reset(), []
-        while True:
-            td["action"] = oracle.action(td)
-            actions.append(td["action"].numpy())
-            td = env.step(td)
-            if td["next", "done"].item():
-                break
-            td = step_mdp(td)
-        wins += bool(td["next", "success"].item())
-        a = np.array(actions)
-        signs = np.sign(np.where(np.abs(a) > 0.05, a, 0.0))
-        reversals += int((signs[1:] * signs[:-1] < 0).sum())
-        steps += len(a)
+    counts = {}
+    for disturbance in (0.0, 1.0):
+        env = make_kuka_env(task, seed=0, disturbance=disturbance)
+        wins, steps, reversals = [], 0, 0
+        for seed in range(60):
+            env.set_seed(seed)
+            oracle.reset()
+            rollout = env.rollout(
+                env.max_episode_steps, policy=lambda td: td.set("action", oracle.action(td))
+            )
+            wins.append(bool(rollout[-1]["next", "success"]))
+            a = rollout["action"].numpy()
+            signs = np.sign(np.where(np.abs(a) > 0.05, a, 0.0))
+            reversals += int((signs[1:] * signs[:-1] < 0).sum())
+            steps += len(a)
+        counts[disturbance] = (sum(wins[:20]), sum(wins), steps / 60, reversals / 60)
+    (first, all_, steps, reversals), disturbed = counts[0.0], counts[1.0][1]
     return (
-        f"{task} {strategy:8s} alone: {wins}/{episodes} successes, "
-        f"{steps / episodes:.1f} steps and {reversals / episodes:.1f} reversals per episode"
+        f"{task} {strategy:8s} alone: seeds 0-19 {first}/20, 0-59 {all_}/60, 0-59 disturbed "
+        f"{disturbed}/60; {steps:.1f} steps and {reversals:.1f} reversals per episode (undisturbed)"
     )
 
 
