@@ -40,9 +40,7 @@ from torchrl_coach.envs.kuka.model import (
     build_mjcf,
     dh_forward_kinematics,
 )
-from torchrl_coach.envs.kuka.oracles import (
-    CONTACT_DISTANCE as CONTACT,
-)
+from torchrl_coach.envs.kuka.oracles import CONTACT_DISTANCE as CONTACT
 from torchrl_coach.envs.kuka.oracles import (
     STRATEGIES,
     PusherGains,

@@ -20,7 +20,7 @@ the state wherever the task allows one (see :func:`smooth_pusher_velocity`), it 
 to a crawl short of where it stops, and the park-box phase it is in does not hinge on a box
 sitting at the phase boundary. That is what a network imitating it needs: the reactive
 controller's switches at 5-15 mm thresholds, and its speeds that fade towards zero, leave the
-learnt policy stalled wherever it averages two modes (docs/kuka.md, *Strategies*).
+learnt policy stalled wherever it averages two modes (docs/kuka.md, *Two strategies*).
 """
 
 from __future__ import annotations
@@ -165,6 +165,9 @@ class _KukaOracle(Oracle):
     command lies in ``[-1, 1]`` and the three settings compare the same action (to rounding).
     """
 
+    #: The tuning ``self.gains`` is made from.
+    gains_class: type = PusherGains
+
     def __init__(
         self,
         action_scale: float = ACTION_SCALE,
@@ -176,7 +179,7 @@ class _KukaOracle(Oracle):
         self.action_scale = float(action_scale)
         self.state_key = state_key
         self.oracle_action = check_oracle_action(oracle_action)
-        self.gains = PusherGains()
+        self.gains = self.gains_class()
 
     def target(self, state: np.ndarray) -> np.ndarray:
         """Next pusher position (x, y) for one state."""
@@ -216,11 +219,14 @@ PARK_PHASE2_X = 0.03
 PARK_PHASE2_DY = 0.02
 
 
+#: Where park-box phase 1 pushes the box: the start column, on the slot's row.
+PARK_ROW_START = np.array([TASK_CONFIGS["kuka-park-box"].box_center[0], PARK_SLOT_Y])
+
+
 def _row_aim(box: np.ndarray) -> np.ndarray:
     """Park-box phase 1's aim: along y onto the slot's row, at a point well past it, so that
     the push stays nearly straight while it pulls x back to the phase-1 column."""
-    start = np.array([TASK_CONFIGS["kuka-park-box"].box_center[0], PARK_SLOT_Y])
-    return start + np.array([0.0, math.copysign(PARK_AIM_BEYOND, PARK_SLOT_Y - box[1])])
+    return PARK_ROW_START + np.array([0.0, math.copysign(PARK_AIM_BEYOND, PARK_SLOT_Y - box[1])])
 
 
 class ParkBoxOracle(_KukaOracle):
@@ -231,8 +237,7 @@ class ParkBoxOracle(_KukaOracle):
     to the row to fit; otherwise the pusher (re)aligns it in phase 1.
     """
 
-    #: Where phase 1 pushes the box: the start column, on the slot's row.
-    row_start = np.array([TASK_CONFIGS["kuka-park-box"].box_center[0], PARK_SLOT_Y])
+    row_start = PARK_ROW_START
 
     def phase(self, state: np.ndarray) -> int:
         """1 (push towards the slot's row) or 2 (push into the slot)."""
@@ -347,21 +352,14 @@ def smooth_pusher_velocity(
 
 
 class _SmoothOracle(_KukaOracle):
-    def __init__(
-        self,
-        action_scale: float = ACTION_SCALE,
-        state_key: str = "state",
-        oracle_action: str = "raw",
-    ) -> None:
-        super().__init__(action_scale, state_key, oracle_action)
-        self.smooth_gains = SmoothGains()
+    gains_class = SmoothGains
 
     def velocity(self, state: np.ndarray) -> np.ndarray:
         """The strategy's pusher velocity (x, y) [m/s] in one state."""
         raise NotImplementedError
 
     def target(self, state: np.ndarray) -> np.ndarray:
-        ee = state[[_S["ee_x"], _S["ee_y"]]]
+        ee = _positions(state)[0]
         # One control step at that velocity, at most action_scale per axis (an action of 1).
         step = np.clip(self.velocity(state) * CONTROL_DT, -self.action_scale, self.action_scale)
         return ee + step
@@ -372,7 +370,7 @@ class SmoothPushBoxOracle(_SmoothOracle):
 
     def velocity(self, state: np.ndarray) -> np.ndarray:
         ee, box, yaw, goal = _positions(state)
-        return smooth_pusher_velocity(ee, box, yaw, goal, self.smooth_gains)
+        return smooth_pusher_velocity(ee, box, yaw, goal, self.gains)
 
 
 #: The smooth park-box strategy: phase 1 pushes at full speed until the box is this close to
@@ -412,8 +410,8 @@ class SmoothParkBoxOracle(_SmoothOracle):
         if self.phase(state) == 1:
             # As ParkBoxOracle's phase 1, without slowing down: the push ends at the phase change.
             aim = _row_aim(box)
-            return smooth_pusher_velocity(ee, box, yaw, aim, self.smooth_gains, remaining=math.inf)
-        gains = dataclasses.replace(self.smooth_gains, stop_radius=SMOOTH_PARK_STOP)
+            return smooth_pusher_velocity(ee, box, yaw, aim, self.gains, remaining=math.inf)
+        gains = dataclasses.replace(self.gains, stop_radius=SMOOTH_PARK_STOP)
         return smooth_pusher_velocity(ee, box, yaw, SMOOTH_PARK_AIM, gains)
 
 
