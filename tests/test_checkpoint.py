@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import os
-import subprocess
 import sys
 from pathlib import Path
 
+import forked
 import numpy as np
 import pytest
 import torch
@@ -76,7 +76,7 @@ def test_crafted_models_are_refused(tmp_path):
     assert_refused(err, path, marker)
     # evaluate.py on that folder: one error line, no traceback, nothing run
     (tmp_path / "run" / "config.yaml").write_text("seed: 0\n")
-    proc = subprocess.run(
+    proc = forked.run(
         [sys.executable, str(ROOT / "recipes" / "evaluate.py"), str(tmp_path / "run")],
         capture_output=True,
         text=True,
@@ -121,7 +121,7 @@ def test_a_file_with_other_objects_is_refused_then_converted(tmp_path):
     torch.save({"format": FORMAT, "meta": meta, "payload": payload}, path)
     with pytest.raises(CheckpointError, match="python -m torchrl_coach.runs.checkpoint convert"):
         load_checkpoint(path)
-    proc = subprocess.run(
+    proc = forked.run(
         [sys.executable, "-m", "torchrl_coach.runs.checkpoint", "convert", str(path)],
         capture_output=True,
         text=True,
@@ -133,7 +133,7 @@ def test_a_file_with_other_objects_is_refused_then_converted(tmp_path):
     assert torch.equal(payload["returns"], torch.arange(3.0, dtype=torch.float64))
     # a file that is no checkpoint of this library is not converted
     torch.save({"something": 1}, tmp_path / "other.pt")
-    proc = subprocess.run(
+    proc = forked.run(
         [
             sys.executable,
             "-m",

@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import forked
 import pytest
 import torch
 from omegaconf import OmegaConf
@@ -17,7 +18,7 @@ from compare import bootstrap_interval, first_reach  # noqa: E402
 
 
 def compare(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
+    return forked.run(
         [sys.executable, str(ROOT / "recipes" / "compare.py"), *args],
         capture_output=True,
         text=True,
@@ -251,7 +252,7 @@ def test_hg_dagger_runs_carry_no_e_or_k_and_are_drawn(tmp_path):
     # and both figures draw them, HG-DAgger's dash pattern included
     proc = compare(str(tmp_path), "--out", str(tmp_path / "fig" / "x"), "--resamples", "50")
     assert proc.returncode == 0, proc.stderr
-    plot = subprocess.run(
+    plot = forked.run(
         [
             sys.executable,
             str(ROOT / "recipes" / "plot.py"),

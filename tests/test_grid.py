@@ -10,6 +10,7 @@ import sys
 import time
 from pathlib import Path
 
+import forked
 from omegaconf import OmegaConf
 
 from torchrl_coach.runs.tracking import AGGREGATE_PREFIX, read_scalars
@@ -41,7 +42,7 @@ def grid_command(tmp: Path, *overrides: str) -> list[str]:
 
 def run(cmd: list[str]) -> subprocess.CompletedProcess:
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "osmesa")}
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=env)
+    return forked.run(cmd, capture_output=True, text=True, timeout=900, env=env)
 
 
 def rows(path: Path) -> list[dict[str, str]]:

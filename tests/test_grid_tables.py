@@ -1,10 +1,10 @@
 """recipes/grid_tables.py: the docs' grid tables are made from the published CSVs."""
 
 import shutil
-import subprocess
 import sys
 from pathlib import Path
 
+import forked
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -39,7 +39,7 @@ def test_a_cell_not_published_reads_not_run_yet(tmp_path):
 
 
 def test_wrong_folder_is_one_line_not_a_traceback(tmp_path):
-    out = subprocess.run(
+    out = forked.run(
         [sys.executable, str(ROOT / "recipes" / "grid_tables.py"), str(tmp_path)],
         capture_output=True,
         text=True,

@@ -47,7 +47,9 @@ def multirun(sweep_dir: Path, *overrides: str, prefix: tuple[str, ...] = (), env
         *overrides,
     ]
     # A guard against a hung cluster, not a speed check: on a 2-core machine busy with two
-    # training jobs, starting Ray and its two jobs took longer than 240 s.
+    # training jobs, starting Ray and its two jobs took longer than 240 s. A fresh interpreter,
+    # not tests/forked.py: a launcher's own worker processes (joblib's loky pool, Ray's) are
+    # what is tested, and the joblib pool of a forked parent took minutes to wind down.
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
     output = proc.stdout + proc.stderr
     assert proc.returncode == 0, output[-4000:]

@@ -5,10 +5,10 @@ from __future__ import annotations
 import csv
 import itertools
 import math
-import subprocess
 import sys
 from pathlib import Path
 
+import forked
 import numpy as np
 import pytest
 import torch
@@ -187,7 +187,7 @@ def test_feedback_rate_follows_p_h_under_the_raw_teacher():
 def test_a_run_saved_before_the_setting_resumes_with_the_clipped_oracle(tmp_path):
     def train(run_dir, *overrides):
         cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), f"hydra.run.dir={run_dir}"]
-        proc = subprocess.run(
+        proc = forked.run(
             [*cmd, "progress=false", "method=d_coach", *overrides],
             capture_output=True,
             text=True,
@@ -219,7 +219,7 @@ def test_plot_keeps_the_teachers_apart(tmp_path):
         ([], {"raw", "clipped"}),
         (["--select", "teacher.oracle_action=clipped"], {"clipped"}),
     ):
-        proc = subprocess.run(
+        proc = forked.run(
             [*plot, "--out", str(out), *select], capture_output=True, text=True, timeout=120
         )
         assert proc.returncode == 0, proc.stderr[-2000:]

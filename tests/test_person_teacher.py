@@ -3,10 +3,10 @@ the KUKA tasks (torchrl_coach/envs/kuka/person_teacher.py)."""
 
 import io
 import math
-import subprocess
 import sys
 from pathlib import Path
 
+import forked
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
@@ -256,7 +256,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def train(run_dir, *overrides):
     cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), f"hydra.run.dir={run_dir}"]
-    proc = subprocess.run(
+    proc = forked.run(
         [*cmd, "progress=false", *overrides], capture_output=True, text=True, timeout=600
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -303,7 +303,7 @@ def test_many_seeds_with_the_person_teacher(tmp_path):
 
 def test_a_training_run_refuses_a_person_at_the_keyboard(tmp_path):
     cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), f"hydra.run.dir={tmp_path}"]
-    proc = subprocess.run(
+    proc = forked.run(
         [*cmd, "env=kuka_push_box", "teacher=keyboard"], capture_output=True, text=True
     )
     assert proc.returncode != 0
@@ -395,7 +395,7 @@ def test_a_run_on_metres_does_not_resume_on_scaled_observations(tmp_path):
         .replace("observation_norm: false", "observation_norm: true")
     )
     (run_dir / "config.yaml").write_text(config)
-    proc = subprocess.run(
+    proc = forked.run(
         [*cmd, "progress=false", f"resume={run_dir}", "total_steps=100"],
         capture_output=True,
         text=True,

@@ -1,8 +1,8 @@
 import csv
-import subprocess
 import sys
 from pathlib import Path
 
+import forked
 from omegaconf import OmegaConf
 from torchrl.record.loggers.csv import CSVLogger
 
@@ -31,7 +31,7 @@ def test_plot_aggregates_seeds(tmp_path):
     fake_run(tmp_path / "runs" / "b", "bd_coach", [0.4, 0.8, 1.0])
     fake_run(tmp_path / "runs" / "c", "d_coach", [0.0, 0.2, 0.4])
     out = tmp_path / "fig" / "x"
-    proc = subprocess.run(
+    proc = forked.run(
         [
             sys.executable,
             str(ROOT / "recipes" / "plot.py"),
@@ -79,7 +79,7 @@ def test_plot_selects_runs_by_config(tmp_path):
     fake_run(tmp_path / "runs" / "c", "d_coach", [0.0, 0.2, 0.4])
     out = tmp_path / "fig" / "x"
     cmd = [sys.executable, str(ROOT / "recipes" / "plot.py"), str(tmp_path / "runs")]
-    proc = subprocess.run(
+    proc = forked.run(
         [*cmd, "--out", str(out), "--select", "method=d_coach,error_magnitude=0.10"],
         capture_output=True,
         text=True,
@@ -88,14 +88,14 @@ def test_plot_selects_runs_by_config(tmp_path):
     assert proc.returncode == 0, proc.stderr
     rows = list(csv.DictReader((tmp_path / "fig" / "x_final.csv").open()))
     assert [r["method"] for r in rows] == ["d_coach"]
-    proc = subprocess.run(
+    proc = forked.run(
         [*cmd, "--out", str(out), "--select", "buffer_size=3000"],
         capture_output=True,
         text=True,
         timeout=120,
     )
     assert proc.returncode != 0 and "matching --select" in proc.stderr
-    proc = subprocess.run(
+    proc = forked.run(
         [*cmd, "--select", "buffer_size"], capture_output=True, text=True, timeout=120
     )
     assert proc.returncode != 0 and "key=value" in proc.stderr

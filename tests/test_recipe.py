@@ -3,10 +3,10 @@
 import math
 import os
 import re
-import subprocess
 import sys
 from pathlib import Path
 
+import forked
 import pytest
 import torch
 
@@ -38,7 +38,7 @@ def train(tmp_path, *overrides, check=True):
         "progress=false",
         *overrides,
     ]
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
+    proc = forked.run(cmd, capture_output=True, text=True, env=env, timeout=600)
     if check:
         assert proc.returncode == 0, proc.stderr[-3000:]
     return proc
@@ -46,16 +46,18 @@ def train(tmp_path, *overrides, check=True):
 
 @pytest.mark.parametrize("method", ["bd_coach", "d_coach"])
 def test_short_run_logs_and_saves(tmp_path, method):
-    train(tmp_path, f"method={method}", "total_steps=1500", "eval_interval=750")
+    # episodes of 200 steps, so that some end within the run
+    short = ("total_steps=600", "eval_interval=300", "eval_episodes=2", "env.max_episode_steps=200")
+    train(tmp_path, f"method={method}", *short)
     evals = read_scalars(tmp_path, prefix="eval/")
-    assert list(evals) == [750, 1500]
+    assert list(evals) == [300, 600]
     columns = EVAL_COLUMNS | ({"loss_human_model"} if method == "bd_coach" else set())
     for row in evals.values():
         assert columns <= set(row), columns - set(row)
         assert all(math.isfinite(v) for v in row.values())
         assert 0.0 <= row["success_rate"] <= 1.0
-    last = evals[1500]
-    assert 0 < last["cumulative_corrections"] <= 1500
+    last = evals[600]
+    assert 0 < last["cumulative_corrections"] <= 600
     assert last["buffer_size"] == min(last["cumulative_corrections"], 15000)
     episodes = read_scalars(tmp_path, prefix="episode/")
     assert episodes and all(0 <= r["feedback_rate"] <= 100 for r in episodes.values())
@@ -66,7 +68,7 @@ def test_short_run_logs_and_saves(tmp_path, method):
     result = evaluate(policy, make_env("plate-slide", seed=5), episodes=1)
     assert 0.0 <= result["success_rate"] <= 1.0
     assert (tmp_path / "checkpoint.pt").is_file()
-    proc = subprocess.run(
+    proc = forked.run(
         [sys.executable, str(ROOT / "recipes" / "evaluate.py"), str(tmp_path), "--episodes", "1"],
         capture_output=True,
         text=True,
@@ -77,7 +79,7 @@ def test_short_run_logs_and_saves(tmp_path, method):
 
 
 def test_wandb_offline_run(tmp_path):
-    train(tmp_path, "logger=wandb", "total_steps=600", "eval_interval=300")
+    train(tmp_path, "logger=wandb", "total_steps=300", "eval_interval=150", "eval_episodes=1")
     runs = list((tmp_path / "wandb").glob("offline-run-*"))
     assert len(runs) == 1, list(tmp_path.rglob("*"))[:20]
     files = list(runs[0].glob("*.wandb"))
@@ -101,7 +103,7 @@ def test_bad_config_fails_before_training(tmp_path):
 def test_the_stack_is_shown_with_hydra_full_error(tmp_path):
     env = {**os.environ, "HYDRA_FULL_ERROR": "1"}
     cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), f"hydra.run.dir={tmp_path}"]
-    proc = subprocess.run([*cmd, "seed=abc"], capture_output=True, text=True, env=env, timeout=300)
+    proc = forked.run([*cmd, "seed=abc"], capture_output=True, text=True, env=env, timeout=300)
     assert proc.returncode != 0 and "Traceback" in proc.stderr and "seed='abc'" in proc.stderr
 
 
@@ -166,10 +168,10 @@ def test_each_train_setting_is_checked(override, message):
 def test_evaluate_on_a_folder_without_models(tmp_path):
     (tmp_path / "config.yaml").write_text("seed: 0\n")
     cmd = [sys.executable, str(ROOT / "recipes" / "evaluate.py"), str(tmp_path)]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    proc = forked.run(cmd, capture_output=True, text=True, timeout=300)
     assert proc.returncode == INPUT_ERROR and "Traceback" not in proc.stderr
     assert proc.stderr.strip() == f"error: no checkpoint at {tmp_path / 'models.pt'}."
-    proc = subprocess.run([*cmd[:2], str(tmp_path / "nothing")], capture_output=True, text=True)
+    proc = forked.run([*cmd[:2], str(tmp_path / "nothing")], capture_output=True, text=True)
     assert proc.returncode == INPUT_ERROR and "no config.yaml there" in proc.stderr
 
 
@@ -179,14 +181,15 @@ def test_overlapped_steps_train_exactly_as_the_collector(tmp_path):
     runs = {}
     for overlap in ("false", "true"):
         run_dir = tmp_path / overlap
-        train(run_dir, f"overlap={overlap}", "total_steps=700", "eval_interval=350")
+        short = ("total_steps=300", "eval_interval=150", "eval_episodes=2")
+        train(run_dir, f"overlap={overlap}", *short, "env.max_episode_steps=100")
         evals = read_scalars(run_dir, prefix="eval/")
         episodes = read_scalars(run_dir, prefix="episode/")
         models = torch.load(run_dir / "models.pt", weights_only=True)
         runs[overlap] = evals, episodes, models
     (evals_c, episodes_c, models_c), (evals_o, episodes_o, models_o) = runs["false"], runs["true"]
-    assert list(evals_c) == [350, 700] and list(episodes_c) == list(episodes_o)
-    assert episodes_c  # at least one episode ended, so a reset went through the worker
+    assert list(evals_c) == [150, 300] and list(episodes_c) == list(episodes_o)
+    assert len(episodes_c) >= 2  # episodes ended, so resets went through the worker
     for step in evals_c:
         row_c, row_o = dict(evals_c[step]), dict(evals_o[step])
         row_c.pop("wall_time"), row_o.pop("wall_time")
@@ -209,7 +212,7 @@ def test_loading_a_malformed_checkpoint_is_refused(tmp_path):
 
 def test_resume_continues_from_the_last_checkpoint(tmp_path):
     run_dir = tmp_path / "run"
-    train(run_dir, "method=d_coach", "total_steps=600", "eval_interval=300")
+    train(run_dir, "method=d_coach", "total_steps=600", "eval_interval=300", "eval_episodes=1")
     from torchrl_coach.runs.checkpoint import load_checkpoint
 
     payload, meta = load_checkpoint(run_dir / "checkpoint.pt")
@@ -238,7 +241,7 @@ def test_resume_continues_from_the_last_checkpoint(tmp_path):
 
 def test_resume_refuses_a_foreign_checkpoint(tmp_path):
     run_dir = tmp_path / "run"
-    train(run_dir, "method=d_coach", "total_steps=300", "eval_interval=300")
+    train(run_dir, "method=d_coach", "total_steps=100", "eval_interval=100", "eval_episodes=1")
     # pretend the run was made on another task: its checkpoint must be refused
     config = (run_dir / "config.yaml").read_text().replace("name: plate-slide", "name: drawer-open")
     (run_dir / "config.yaml").write_text(config)
@@ -253,11 +256,11 @@ def test_short_bd_coach_run_on_kuka(tmp_path, env):
         tmp_path,
         f"env={env}",
         "error_magnitude=0.5",
-        "total_steps=600",
-        "eval_interval=600",
+        "total_steps=300",
+        "eval_interval=300",
         "eval_episodes=1",
     )
-    row = read_scalars(tmp_path, prefix="eval/")[600]
+    row = read_scalars(tmp_path, prefix="eval/")[300]
     assert row["cumulative_corrections"] > 0 and math.isfinite(row["loss_human_model"])
     _, _, meta = load_policy(tmp_path)
     assert meta["task"] == env.replace("_", "-") and meta["action_dim"] == 2
@@ -281,7 +284,7 @@ def test_training_prints_neither_warning(tmp_path, overlap):
         "eval_episodes=1",
         f"overlap={overlap}",
     ]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    proc = forked.run(cmd, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "auto_register_policy_transforms" not in proc.stderr, proc.stderr[-3000:]
     assert "Constant(s) may be too high" not in proc.stderr, proc.stderr[-3000:]

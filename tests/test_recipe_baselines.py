@@ -17,15 +17,15 @@ from torchrl_coach.runs.tracking import read_scalars
 
 
 def test_short_coach_run(tmp_path):
-    train(tmp_path, "method=coach", "total_steps=1500", "eval_interval=750")
+    train(tmp_path, "method=coach", "total_steps=600", "eval_interval=300", "eval_episodes=1")
     evals = read_scalars(tmp_path, prefix="eval/")
-    assert list(evals) == [750, 1500]
+    assert list(evals) == [300, 600]
     for row in evals.values():
         assert all(math.isfinite(v) for v in row.values())
         assert row["buffer_size"] == 0  # Algorithm 2 keeps no corrections
         assert "loss_single_update" in row
         assert "loss_batch_update" not in row and "loss_human_model" not in row
-    assert 0 < evals[750]["cumulative_corrections"] < evals[1500]["cumulative_corrections"] <= 1500
+    assert 0 < evals[300]["cumulative_corrections"] < evals[600]["cumulative_corrections"] <= 600
     policy, human_model, meta = load_policy(tmp_path)
     assert meta["method"] == "coach" and human_model is None
     assert 0.0 <= evaluate(policy, make_env("plate-slide", seed=5), 1)["success_rate"] <= 1.0

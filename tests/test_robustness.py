@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import csv
 import os
-import subprocess
 import sys
 from pathlib import Path
 
+import forked
 import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
@@ -199,7 +199,7 @@ def test_a_tiny_study_through_the_recipe(tmp_path):
         "eval_episodes=1", "env.max_episode_steps=50", "progress=false",
         f"hydra.sweep.dir={tmp_path / 'multirun'}", f"grid.results_dir={tmp_path / 'results'}",
     ]  # fmt: skip
-    proc = subprocess.run(train, capture_output=True, text=True, timeout=600, env=env)
+    proc = forked.run(train, capture_output=True, text=True, timeout=600, env=env)
     assert proc.returncode == 0, proc.stderr[-3000:]
     published = sorted(
         (tmp_path / "results" / "robustness" / "plate-slide" / "hg_dagger").glob("*_seeds.csv")
@@ -208,7 +208,7 @@ def test_a_tiny_study_through_the_recipe(tmp_path):
     out = tmp_path / "summary"
     summary = [sys.executable, str(ROOT / "recipes" / "robustness.py"), str(tmp_path / "results"),
                "--out", str(out), "--resamples", "100"]  # fmt: skip
-    proc = subprocess.run(summary, capture_output=True, text=True, timeout=300, env=env)
+    proc = forked.run(summary, capture_output=True, text=True, timeout=300, env=env)
     assert proc.returncode == 0, proc.stderr[-3000:]
     with out.with_name("summary.csv").open(newline="") as f:
         (row,) = list(csv.DictReader(f))

@@ -3,10 +3,10 @@
 import copy
 import math
 import os
-import subprocess
 import sys
 from pathlib import Path
 
+import forked
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
@@ -458,7 +458,7 @@ def train_seeds(run_dir, *overrides, check=True):
         "progress=false",
         *overrides,
     ]
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
+    proc = forked.run(cmd, capture_output=True, text=True, env=env, timeout=600)
     if check:
         assert proc.returncode == 0, proc.stderr[-3000:]
     return proc

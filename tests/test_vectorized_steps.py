@@ -1,10 +1,10 @@
 """Many seeds with overlap=true (envs and oracles in a worker) train exactly as in one process."""
 
 import csv
-import subprocess
 import sys
 from pathlib import Path
 
+import forked
 import pytest
 import torch
 
@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def train(run_dir: Path, *overrides: str) -> None:
     cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), f"hydra.run.dir={run_dir}"]
     cmd += ["progress=false", "logger=csv", *overrides]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    proc = forked.run(cmd, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
 
 

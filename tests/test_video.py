@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import os
-import subprocess
 import sys
 from pathlib import Path
 
+import forked
 import pytest
 from omegaconf import OmegaConf
 
@@ -28,7 +28,7 @@ def train(run_dir: Path, *overrides: str) -> None:
     env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true"}
     env.pop("WANDB_API_KEY", None)
     cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), f"hydra.run.dir={run_dir}"]
-    proc = subprocess.run([*cmd, *TINY, *overrides], capture_output=True, text=True, env=env)
+    proc = forked.run([*cmd, *TINY, *overrides], capture_output=True, text=True, env=env)
     assert proc.returncode == 0, proc.stderr[-4000:]
 
 

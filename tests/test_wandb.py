@@ -13,6 +13,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import forked
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
@@ -40,7 +41,7 @@ def wandb_env(tmp: Path) -> dict[str, str]:
 
 def recipe(script: str, run_dir: Path, *overrides: str) -> subprocess.CompletedProcess:
     cmd = [sys.executable, str(ROOT / "recipes" / script), f"hydra.run.dir={run_dir}"]
-    proc = subprocess.run(
+    proc = forked.run(
         [*cmd, *overrides],
         capture_output=True,
         text=True,
@@ -130,7 +131,7 @@ def test_final_models_are_a_model_artifact_that_load_policy_reads(trained, tmp_p
             assert torch.equal(a, b), k
     assert OmegaConf.load(folder / "config.yaml").seed == 7
     # recipes/evaluate.py runs on the downloaded folder
-    proc = subprocess.run(
+    proc = forked.run(
         [sys.executable, str(ROOT / "recipes" / "evaluate.py"), str(folder), "--episodes", "1"],
         capture_output=True,
         text=True,
@@ -142,7 +143,7 @@ def test_final_models_are_a_model_artifact_that_load_policy_reads(trained, tmp_p
 
 def test_evaluate_logs_an_eval_run_in_the_training_group(trained):
     cmd = [sys.executable, str(ROOT / "recipes" / "evaluate.py"), str(trained)]
-    proc = subprocess.run(
+    proc = forked.run(
         [*cmd, "--episodes", "1", "--wandb"],
         capture_output=True,
         text=True,
@@ -167,7 +168,7 @@ def test_plot_draws_the_same_tables_from_the_wandb_run(trained, tmp_path):
     for source, args in (("csv", [str(trained)]), ("wandb", ["--wandb", str(trained)])):
         out = tmp_path / source
         cmd = [sys.executable, str(ROOT / "recipes" / "plot.py"), *args, "--out", str(out)]
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        proc = forked.run(cmd, capture_output=True, text=True, timeout=300)
         assert proc.returncode == 0, proc.stderr[-2000:]
         outputs[source] = {
             s: out.with_name(f"{source}_{s}.csv").read_text()
@@ -305,7 +306,7 @@ def test_csv_exports_of_the_wandb_interface(tmp_path):
     out = tmp_path / "fig"
     cmd = [sys.executable, str(ROOT / "recipes" / "plot.py"), "--wandb-runs", str(runs_table)]
     cmd += ["--wandb-chart", str(chart), "--out", str(out)]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    proc = forked.run(cmd, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
     rows = list(csv.DictReader(out.with_name("fig_success.csv").open()))
     assert [(r["step"], r["mean"], r["seeds"]) for r in rows] == [
