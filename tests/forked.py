@@ -10,8 +10,8 @@ its workers on Linux.
 
 It forks only where that is safe and otherwise starts the command as ``subprocess.run``
 would: a command with interpreter options (``python -W ...``), a platform without ``fork``, a
-process with CUDA initialised, or one with a W&B client set up (a child would share its
-connection). Tests that need a fresh interpreter (imports, warnings printed once, the
+process with threads of a library's own (a GL rasterizer's, an OpenMP pool's), with CUDA
+initialised, or with a W&B client set up (a child would share its connection). Tests that need a fresh interpreter (imports, warnings printed once, the
 environment a library reads at import) call ``subprocess`` themselves.
 """
 
@@ -24,6 +24,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import traceback
 from collections.abc import Mapping, Sequence
@@ -58,8 +59,35 @@ def _target(cmd: Sequence[str]) -> tuple[str, str, list[str]] | None:
     return None
 
 
+def _native_threads() -> int:
+    """Threads of this process that are not Python threads (-1 where it cannot tell)."""
+    try:
+        return len(os.listdir("/proc/self/task")) - threading.active_count()
+    except OSError:
+        return -1
+
+
+# torch starts a thread of its own when imported (conftest.py imports it first), and PyTorch's
+# DataLoader forks with it running; any thread started later is a library's own.
+_AT_IMPORT = _native_threads()
+
+
+def no_library_threads_since_import() -> bool:
+    """Whether no thread other than a Python thread started since this module's import.
+
+    Forking copies only the calling thread. A library's own threads (Mesa's llvmpipe
+    rasterizer once a GL context was made here, an OpenMP pool) are gone in the child while
+    their state says they exist: a child that rendered after an in-process render waited
+    forever. Python's threads (pytest-xdist's channel) hold no state the child uses.
+    """
+    now = _native_threads()
+    return 0 <= now <= _AT_IMPORT
+
+
 def can_fork(env: Mapping[str, str] | None = None) -> bool:
     if not hasattr(os, "fork") or not sys.platform.startswith("linux"):
+        return False
+    if not no_library_threads_since_import():
         return False
     torch = sys.modules.get("torch")
     if torch is not None and torch.cuda.is_initialized():
