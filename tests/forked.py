@@ -67,8 +67,8 @@ def _native_threads() -> int:
         return -1
 
 
-# torch starts a thread of its own when imported (conftest.py imports it first), and PyTorch's
-# DataLoader forks with it running; any thread started later is a library's own.
+# Threads already running when the tests start (none where conftest.py's one-thread OpenBLAS
+# holds); any thread started later is a library's own.
 _AT_IMPORT = _native_threads()
 
 
