@@ -5,14 +5,16 @@ TensorDict, Hydra and the simulator before a recipe does anything, and the suite
 recipe many times. :func:`run` keeps the command-line contract of ``subprocess.run`` (its own
 process, its ``sys.argv``, environment, exit status, stdout and stderr) but forks this
 process, whose imports are done, instead of starting an interpreter; the child runs the
-script (or ``-m`` module) as ``__main__`` and exits. The same reasoning makes ``torch.utils.data.DataLoader`` fork
-its workers on Linux.
+script (or ``-m`` module) as ``__main__`` and exits. The same reasoning makes
+``torch.utils.data.DataLoader`` fork its workers on Linux.
 
 It forks only where that is safe and otherwise starts the command as ``subprocess.run``
-would: a command with interpreter options (``python -W ...``), a platform without ``fork``, a
-process with threads of a library's own (a GL rasterizer's, an OpenMP pool's), with CUDA
-initialised, or with a W&B client set up (a child would share its connection). Tests that need a fresh interpreter (imports, warnings printed once, the
-environment a library reads at import) call ``subprocess`` themselves.
+would: where the env worker would not fork
+(:func:`~torchrl_coach.envs.env_worker.worker_start_method`), a command with interpreter
+options (``python -W ...``), a process with threads of a library's own (a GL rasterizer's,
+an OpenMP pool's) or with a W&B client set up (a child would share its connection). Tests
+that need a fresh interpreter (imports, warnings printed once, the environment a library
+reads at import) call ``subprocess`` themselves.
 """
 
 from __future__ import annotations
@@ -29,6 +31,8 @@ import time
 import traceback
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+
+from torchrl_coach.envs.env_worker import worker_start_method
 
 # What the recipes import at their top: imported once in the test process, so that every
 # forked child starts with them.
@@ -73,24 +77,21 @@ _AT_IMPORT = _native_threads()
 
 
 def no_library_threads_since_import() -> bool:
-    """Whether no thread other than a Python thread started since this module's import.
+    """Whether no thread of a library's own started since this module's import.
 
     Forking copies only the calling thread. A library's own threads (Mesa's llvmpipe
     rasterizer once a GL context was made here, an OpenMP pool) are gone in the child while
     their state says they exist: a child that rendered after an in-process render waited
-    forever. Python's threads (pytest-xdist's channel) hold no state the child uses.
+    forever.
     """
     now = _native_threads()
     return 0 <= now <= _AT_IMPORT
 
 
 def can_fork(env: Mapping[str, str] | None = None) -> bool:
-    if not hasattr(os, "fork") or not sys.platform.startswith("linux"):
-        return False
-    if not no_library_threads_since_import():
-        return False
-    torch = sys.modules.get("torch")
-    if torch is not None and torch.cuda.is_initialized():
+    # the env worker's rule first (Linux, one Python thread, no CUDA context), then what
+    # only a test process runs into
+    if worker_start_method() != "fork" or not no_library_threads_since_import():
         return False
     setup = sys.modules.get("wandb.sdk.wandb_setup")
     if setup is not None and getattr(setup, "_singleton", None) is not None:
@@ -173,13 +174,18 @@ def run(
     env: Mapping[str, str] | None = None,
     timeout: float = 600,
     check: bool = False,
-    **_: object,
+    capture_output: bool = True,
+    text: bool = True,
 ) -> subprocess.CompletedProcess:
     """``subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=timeout)``,
     a ``[sys.executable, script.py, ...]`` or ``[sys.executable, -m, module, ...]`` command
     run in a fork."""
+    if not (capture_output and text):
+        raise ValueError("forked.run captures the output as text; call subprocess for others.")
     cmd = [str(c) for c in cmd]
     target = _target(cmd)
+    if target is not None:
+        _warm_up()  # before the checks: an import that starts a thread must be seen by them
     if target is None or not can_fork(env):
         return subprocess.run(
             cmd,
@@ -189,7 +195,6 @@ def run(
             timeout=timeout,
             check=check,
         )
-    _warm_up()
     sys.stdout.flush()
     sys.stderr.flush()
     with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
