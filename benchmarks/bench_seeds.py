@@ -8,9 +8,11 @@
 For each repetition and each N, one after the other in this process (so that
 a change of the machine's load touches all of them alike):
 
-* ``bare``: the same ``SerialEnv`` of N Meta-World envs with the same teacher
-  transform (the oracle is queried at every step), stepped with random
-  actions; no network, no learning. This is the floor any training loop pays.
+* ``bare``: the same batched env of N Meta-World envs (the config's ``batched_env``:
+  one ``MetaWorldBatchEnv`` by default, ``--set batched_env=serial`` for TorchRL's
+  ``SerialEnv``) with the same teacher transform (the oracle is queried at every
+  step), stepped with random actions; no network, no learning. This is the floor any
+  training loop pays.
 * ``train``: the recipe's many-seeds steps
   (:class:`~torchrl_coach.runs.many_seeds.VectorizedSteps`: the stacked
   policy acts, the envs step, the stacked updater updates), no evaluation.

@@ -33,7 +33,7 @@ teacher:
 
 seed: 0
 num_seeds: 1                 # > 1: that many runs (seeds seed .. seed+num_seeds-1) in one process
-batched_env: serial          # num_seeds > 1: serial | parallel (TorchRL SerialEnv / ParallelEnv)
+batched_env: vector          # num_seeds > 1: vector (Meta-World: one batched env) | serial | parallel (TorchRL SerialEnv / ParallelEnv)
 total_steps: 75000           # 75000 steps of 0.0125 s: about 15 min of simulated time
 eval_interval: 2500          # steps between evaluations
 eval_episodes: 5             # the thesis evaluates each policy five times

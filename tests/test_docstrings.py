@@ -10,6 +10,7 @@ MODULES = [
     "torchrl_coach.objectives.common",
     "torchrl_coach.trainers.adam_step",
     "torchrl_coach.data.buffer",
+    "torchrl_coach.envs.metaworld_batch",
     "torchrl_coach.objectives.corrective",
     "torchrl_coach.objectives.human_model",
     "torchrl_coach.trainers.masked_adam",

@@ -18,6 +18,7 @@ from torchrl_coach.envs.metaworld import (
     MetaWorldOracle,
     canonical_task,
 )
+from torchrl_coach.envs.metaworld_batch import MetaWorldBatchEnv
 from torchrl_coach.envs.transforms import TeacherTransform
 from torchrl_coach.teachers.simulated import Oracle
 
@@ -81,6 +82,7 @@ __all__ = [
     "KUKA_TASKS",
     "METAWORLD_TASKS",
     "TASKS",
+    "MetaWorldBatchEnv",
     "MetaWorldEnv",
     "MetaWorldOracle",
     "TeacherTransform",

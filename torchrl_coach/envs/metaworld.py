@@ -35,10 +35,23 @@ METAWORLD_TASKS: dict[str, tuple[str, str]] = {
     "button-press-topdown": ("button-press-topdown-v3", "SawyerButtonPressTopdownV3Policy"),
 }
 OBSERVATIONS = ("relative", "absolute")
+OBSERVATION_DIMS = {"relative": 6, "absolute": 9}
 MAX_EPISODE_STEPS = 500
 
 # Slices of Meta-World's 39-value observation.
 _EE, _OBJ, _GOAL = slice(0, 3), slice(4, 7), slice(36, 39)
+
+
+def check_env_options(observation: str, max_episode_steps: int) -> None:
+    """Raises where an observation layout or an episode time limit is not one allowed."""
+    if observation not in OBSERVATIONS:
+        raise ValueError(
+            f"unknown observation {observation!r}; choose one of {list(OBSERVATIONS)}."
+        )
+    if not 1 <= max_episode_steps <= MAX_EPISODE_STEPS:
+        raise ValueError(
+            f"max_episode_steps must be in [1, {MAX_EPISODE_STEPS}], got {max_episode_steps}."
+        )
 
 
 def observation_from_state(state: np.ndarray, observation: str) -> np.ndarray:
@@ -84,14 +97,7 @@ class MetaWorldEnv(EnvBase):
     ) -> None:
         super().__init__(device=device, batch_size=torch.Size([]))
         self.task = canonical_task(task)
-        if observation not in OBSERVATIONS:
-            raise ValueError(
-                f"unknown observation {observation!r}; choose one of {list(OBSERVATIONS)}."
-            )
-        if not 1 <= max_episode_steps <= MAX_EPISODE_STEPS:
-            raise ValueError(
-                f"max_episode_steps must be in [1, {MAX_EPISODE_STEPS}], got {max_episode_steps}."
-            )
+        check_env_options(observation, max_episode_steps)
         from metaworld.env_dict import ALL_V3_ENVIRONMENTS_GOAL_OBSERVABLE
 
         mw_name = METAWORLD_TASKS[self.task][0]
@@ -106,8 +112,9 @@ class MetaWorldEnv(EnvBase):
         self._env.seeded_rand_vec = True
         self.observation_kind = observation
         self.max_episode_steps = max_episode_steps
-        obs_dim = 6 if observation == "relative" else 9
-        set_task_specs(self, observation_dim=obs_dim, state_dim=39, action_dim=4)
+        set_task_specs(
+            self, observation_dim=OBSERVATION_DIMS[observation], state_dim=39, action_dim=4
+        )
         if seed is not None:
             self.set_seed(seed)
 
@@ -121,9 +128,26 @@ class MetaWorldEnv(EnvBase):
             "success": torch.tensor([success]),
         }
 
-    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+    def raw_reset(self) -> np.ndarray:
+        """Starts an episode; returns Meta-World's state (what :meth:`_reset` wraps)."""
         state, _ = self._env.reset()
         self._t = 0
+        return state
+
+    def raw_step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool]:
+        """One step with a finite ``(4,)`` action: ``(state, reward, success, truncated)``,
+        ``truncated`` at the time limit whether or not the step also succeeded.
+
+        The arithmetic of :meth:`_step` without the tensors, for a batch of these envs
+        (:class:`~torchrl_coach.envs.metaworld_batch.MetaWorldBatchEnv`) to stack.
+        """
+        state, reward, _, truncated, info = self._env.step(np.clip(action, -1.0, 1.0))
+        self._t += 1
+        truncated = bool(truncated) or self._t >= self.max_episode_steps
+        return state, reward, bool(info["success"]), truncated
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        state = self.raw_reset()
         out = self._obs_td(state, False)
         false = torch.zeros(1, dtype=torch.bool)
         out.update(done=false, terminated=false.clone(), truncated=false.clone())
@@ -138,10 +162,7 @@ class MetaWorldEnv(EnvBase):
         a = action.detach().cpu().numpy()
         if not np.isfinite(a).all():
             raise ValueError(f"{self.task}: action is not finite ({a}); the step was not taken.")
-        state, reward, _, truncated, info = self._env.step(np.clip(a, -1.0, 1.0))
-        self._t += 1
-        success = bool(info["success"])
-        truncated = bool(truncated) or self._t >= self.max_episode_steps
+        state, reward, success, truncated = self.raw_step(a)
         out = self._obs_td(state, success)
         out.update(
             reward=torch.tensor([reward], dtype=torch.float32),

@@ -44,7 +44,8 @@ from torchrl_coach.trainers.updater import METHODS, CoachUpdater, check_method
 
 EVAL_SEED_OFFSET = 1_000_003
 LOGGERS = ("csv", "wandb")
-BATCHED = ("serial", "parallel")  # num_seeds > 1: TorchRL SerialEnv or ParallelEnv
+# num_seeds > 1: one batched Meta-World env, TorchRL's SerialEnv or ParallelEnv
+BATCHED = ("vector", "serial", "parallel")
 #: The recipe's methods: the CoachUpdater's, DAgger (Algorithm 1, its own loop) and HG-DAgger.
 RECIPE_METHODS = (*METHODS, "dagger", "hg_dagger")
 
@@ -124,7 +125,7 @@ def config_problems(cfg: DictConfig, *, min_eval_interval: int = 1) -> list[str]
     for name in ("overlap", "progress", "checkpoint", "realtime"):
         if name in cfg:
             _checked(problems, settings.boolean, cfg[name], name)
-    _checked(problems, settings.choice, cfg.get("batched_env", "serial"), "batched_env", BATCHED)
+    _checked(problems, settings.choice, cfg.get("batched_env", "vector"), "batched_env", BATCHED)
     teacher = cfg.teacher
     if teacher.kind == "simulated":
         _checked(problems, settings.alpha, teacher.alpha, "teacher.alpha")
@@ -146,7 +147,7 @@ def config_problems(cfg: DictConfig, *, min_eval_interval: int = 1) -> list[str]
             f"env.strategy={strategy!r}: a Meta-World task has one scripted policy; "
             "strategies are for the KUKA tasks (env=kuka_push_box, env=kuka_park_box)."
         )
-    if cfg.get("overlap", False) is True and cfg.get("batched_env", "serial") == "parallel":
+    if cfg.get("overlap", False) is True and cfg.get("batched_env", "vector") == "parallel":
         problems.append(
             "overlap=true steps the envs in one second process; batched_env=parallel steps "
             "each in a process of its own (choose one)."

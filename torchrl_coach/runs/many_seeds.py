@@ -3,8 +3,9 @@
 The pieces ``recipes/train.py num_seeds=N`` trains with (its loop, logging and
 evaluation live in the recipe, ``recipes/_many_seeds.py``):
 
-* :func:`build_vectorized_run`: the ``N`` seeded envs (a TorchRL ``SerialEnv``
-  or ``ParallelEnv``) with the teacher transform, the stacked networks, buffers
+* :func:`build_vectorized_run`: the ``N`` seeded envs (one batched Meta-World env,
+  a TorchRL ``SerialEnv`` or ``ParallelEnv``: :func:`batched_env_factory`) with the
+  teacher transform, the stacked networks, buffers
   and :class:`~torchrl_coach.trainers.vectorized.VectorizedCoachUpdater` (HG-DAgger:
   the intervening teacher as the acting policy and
   :class:`~torchrl_coach.trainers.vectorized_hg_dagger.VectorizedHGDAggerUpdater`); run
@@ -18,7 +19,7 @@ evaluation live in the recipe, ``recipes/_many_seeds.py``):
 
 **Overlap.** With ``overlap=True`` the ``N`` envs and their oracles step in a
 child process (:class:`~torchrl_coach.collectors.OverlappedCollector`, the one-run
-collector: its worker steps whatever env its factory makes, here the same ``SerialEnv``)
+collector: its worker steps whatever env its factory makes, here the same batched env)
 while this process makes the stacked updates of the same step. The argument of
 :mod:`torchrl_coach.envs.env_worker` holds run by run: the updates of step
 ``t`` read only ``s_t``, ``a_t`` and ``h_t``, the envs' step ``t`` reads only
@@ -48,7 +49,8 @@ from torchrl.envs import EnvBase, ParallelEnv, SerialEnv, TransformedEnv
 
 from torchrl_coach.collectors import OverlappedCollector
 from torchrl_coach.data.stacked import StackedCorrectionBuffer, sampling_generator
-from torchrl_coach.envs import make_env
+from torchrl_coach.envs import make_env, task_family
+from torchrl_coach.envs.metaworld_batch import MetaWorldBatchEnv
 from torchrl_coach.envs.transforms.teacher import TeacherTransform
 from torchrl_coach.modules.models import make_human_model, make_policy
 from torchrl_coach.runs.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
@@ -106,6 +108,23 @@ def run_seeds(cfg: DictConfig) -> list[int]:
     return [int(cfg.seed) + k for k in range(int(cfg.get("num_seeds", 1)))]
 
 
+def batched_env_factory(cfg: DictConfig, seeds: list[int]) -> partial:
+    """A picklable maker of the ``len(seeds)`` seeded envs, as ``cfg.batched_env`` says.
+
+    ``vector`` (the default): a Meta-World task's envs as one
+    :class:`~torchrl_coach.envs.metaworld_batch.MetaWorldBatchEnv`, a KUKA task's as a
+    ``SerialEnv`` (it has no batched form); ``serial``: TorchRL's ``SerialEnv``;
+    ``parallel``: TorchRL's ``ParallelEnv``, one process per env. Every form steps the
+    same envs through the same states.
+    """
+    kind = cfg.get("batched_env", "vector")  # checked by validate_config
+    kwargs = env_kwargs(cfg)
+    if kind == "vector" and task_family(cfg.env.name) == "metaworld":
+        return partial(MetaWorldBatchEnv, str(cfg.env.name), seeds=list(seeds), **kwargs)
+    make = [partial(make_env, str(cfg.env.name), seed=s, **kwargs) for s in seeds]
+    return partial(ParallelEnv if kind == "parallel" else SerialEnv, len(seeds), make)
+
+
 def build_vectorized_run(cfg: DictConfig) -> VectorizedRun:
     """The batched env (with its teacher), stacked networks, buffers and updater.
 
@@ -119,9 +138,7 @@ def build_vectorized_run(cfg: DictConfig) -> VectorizedRun:
     seeds = run_seeds(cfg)
     hg_dagger = cfg.method.name == "hg_dagger"
     method = "hg_dagger" if hg_dagger else check_method(cfg.method.name)
-    make = [partial(make_env, cfg.env.name, seed=s, **env_kwargs(cfg)) for s in seeds]
-    batched = ParallelEnv if cfg.get("batched_env", "serial") == "parallel" else SerialEnv
-    env_factory = partial(batched, len(seeds), make)  # batched_env: checked by validate_config
+    env_factory = batched_env_factory(cfg, seeds)
     base = env_factory()
     teacher = make_simulated_teacher(cfg, seeds)
     # HG-DAgger's teacher judges in the acting policy, before the step: it decides the action
