@@ -8,10 +8,10 @@ the N envs with ``step_and_maybe_reset`` (each sub-env resets when its episode e
 
 * ``random``: uniform random actions (the bare loop of ``bench_seeds.py``);
 * ``oracle``: the task's scripted policy acting, clipped to the action box: its
-  episodes end at success and reset, as a learned policy's do (a Meta-World reset costs
-  about 27 steps).
+  episodes end at success and reset, as a learned policy's do.
 
-The raw Meta-World steps of the same envs (no TorchRL) are timed too, as the floor.
+The raw Meta-World steps of the same envs (no TorchRL) are timed too, as the floor, and
+one raw Meta-World reset, which every episode's end costs.
 Prints the ratio SerialEnv / batch env per repetition and their median and range.
 """
 
@@ -54,6 +54,15 @@ def raw_steps(envs: list[MetaWorldEnv], steps: int, rng: np.random.Generator) ->
     return (time.perf_counter() - start) / steps * 1e3
 
 
+def raw_reset_ms(envs: list[MetaWorldEnv]) -> float:
+    """ms per reset of one bare Meta-World env (each of ``envs`` reset 5 times)."""
+    start = time.perf_counter()
+    for _ in range(5):
+        for env in envs:
+            env.raw_reset()
+    return (time.perf_counter() - start) / (5 * len(envs)) * 1e3
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="plate-slide")
@@ -86,8 +95,14 @@ def main() -> None:
             rows.setdefault(f"{name}: SerialEnv / batch", []).append(t_serial / t_batch)
             line.append(f"{name} serial {t_serial:.2f} batch {t_batch:.2f} ms")
         t_raw = raw_steps(raw, args.steps, rng)
+        t_reset = raw_reset_ms(raw)
         rows.setdefault("random: raw Meta-World steps", []).append(t_raw)
-        print(f"rep {rep + 1}: " + " | ".join(line) + f" | raw {t_raw:.2f} ms", flush=True)
+        rows.setdefault("one raw Meta-World reset", []).append(t_reset)
+        print(
+            f"rep {rep + 1}: " + " | ".join(line) + f" | raw {t_raw:.2f} ms"
+            f" | one reset {t_reset:.2f} ms",
+            flush=True,
+        )
     print("\nmedian [min-max] over the repetitions (ms per step of the N envs, or ratio):")
     for name, values in rows.items():
         print(

@@ -34,8 +34,8 @@ METAWORLD_TASKS: dict[str, tuple[str, str]] = {
     "drawer-open": ("drawer-open-v3", "SawyerDrawerOpenV3Policy"),
     "button-press-topdown": ("button-press-topdown-v3", "SawyerButtonPressTopdownV3Policy"),
 }
-OBSERVATIONS = ("relative", "absolute")
 OBSERVATION_DIMS = {"relative": 6, "absolute": 9}
+OBSERVATIONS = tuple(OBSERVATION_DIMS)
 MAX_EPISODE_STEPS = 500
 
 # Slices of Meta-World's 39-value observation.
