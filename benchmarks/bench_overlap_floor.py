@@ -33,6 +33,7 @@ import warnings
 import torch
 from bench_seeds import config, load, spread
 from torchrl._utils import timeit
+from tqdm import tqdm
 
 from torchrl_coach.runs.many_seeds import VectorizedSteps, build_vectorized_run
 
@@ -142,7 +143,9 @@ def main() -> None:
         # bare and replay keep torch's thread count: closing a batched env raises it
         torch.set_num_threads(1)
         totals = dict.fromkeys(("bare", name, "replay"), 0.0)
-        for start in range(0, args.steps, args.chunk):
+        turns = range(0, args.steps, args.chunk)
+        # a bar on a terminal only (disable=None), so that a redirected output stays the table
+        for start in tqdm(turns, desc=f"rep {rep + 1}", unit="turn", disable=None, leave=False):
             n = min(args.chunk, args.steps - start)
             totals["bare"] += bare.steps(n)
             seconds, actions, observations = training.steps(n)
