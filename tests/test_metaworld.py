@@ -112,3 +112,62 @@ def test_bad_action_is_refused_without_stepping():
     assert np.array_equal(env._env.data.qpos, before)
     td["action"] = torch.zeros(4)
     env.step(td)  # still usable
+
+
+def _stock_metaworld(task: str, seed: int):
+    """Meta-World's env as MetaWorldEnv builds it, with Meta-World's own reset."""
+    from metaworld.env_dict import ALL_V3_ENVIRONMENTS_GOAL_OBSERVABLE
+
+    from torchrl_coach.envs.metaworld import METAWORLD_TASKS
+
+    cls = ALL_V3_ENVIRONMENTS_GOAL_OBSERVABLE[f"{METAWORLD_TASKS[task][0]}-goal-observable"]
+    env = cls(seed=seed)
+    env._freeze_rand_vec = False
+    env.seeded_rand_vec = True
+    env.seed(seed)
+    return env
+
+
+def _simulation(env) -> dict[str, np.ndarray]:
+    data, model = env.data, env.model
+    return {
+        "qpos": data.qpos, "qvel": data.qvel, "act": data.act, "time": np.array(data.time),
+        "qacc_warmstart": data.qacc_warmstart, "mocap_pos": data.mocap_pos,
+        "mocap_quat": data.mocap_quat, "body_pos": model.body_pos, "site_pos": model.site_pos,
+        "rng": np.array(env.np_random.bit_generator.state["state"]["state"]),
+    }  # fmt: skip
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_lean_reset_is_metaworlds_reset_bit_for_bit(task):
+    """Resets from the states random-length episodes end in: every state, the simulator's
+    data, the model's edits and the env's generator equal Meta-World's own reset's."""
+    lean, stock = MetaWorldEnv(task, seed=3), _stock_metaworld(task, 3)
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        np.testing.assert_array_equal(lean.raw_reset(), stock.reset()[0])
+        for key, value in _simulation(stock).items():
+            np.testing.assert_array_equal(_simulation(lean._env)[key], value, err_msg=key)
+        for _ in range(rng.integers(0, 40)):
+            action = rng.uniform(-1, 1, 4)
+            np.testing.assert_array_equal(lean.raw_step(action)[0], stock.step(action)[0])
+
+
+def test_lean_reset_skips_the_discarded_hand_reset(monkeypatch):
+    lean, stock = MetaWorldEnv("plate-slide", seed=0), _stock_metaworld("plate-slide", 0)
+    substeps = {"lean": 0, "stock": 0}
+    for name, env in (("lean", lean._env), ("stock", stock)):
+        simulate = env.do_simulation
+
+        def counting(ctrl, n_frames, name=name, simulate=simulate):
+            substeps[name] += n_frames
+            simulate(ctrl, n_frames)
+
+        monkeypatch.setattr(env, "do_simulation", counting)
+    lean.raw_reset()
+    stock.reset()
+    # Meta-World's reset: two hand resets of 50 x 5 substeps; the lean one keeps the second
+    assert substeps == {"lean": 250, "stock": 500}
+    # reset_model called on its own (not from reset) makes its hand reset
+    lean._env.reset_model()
+    assert substeps["lean"] == 500

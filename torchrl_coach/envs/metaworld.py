@@ -62,6 +62,60 @@ def observation_from_state(state: np.ndarray, observation: str) -> np.ndarray:
     return np.concatenate([ee, obj, goal], axis=-1)
 
 
+def _no_hand_reset(steps: int = 50) -> None:
+    pass
+
+
+class LeanReset:
+    """Meta-World's ``reset()`` without the simulation whose result it throws away.
+
+    ``SawyerXYZEnv.reset`` (Meta-World 3) calls the task's ``reset_model()`` on the state
+    the episode ended in, then ``MujocoEnv.reset``, which restores the simulator's initial
+    data (``mj_resetData``) and calls ``reset_model()`` again. Each call starts with
+    ``_reset_hand``: 50 steps of 5 physics substeps each, about half of what a reset costs
+    (``benchmarks/bench_metaworld_reset.py``). ``mj_resetData`` overwrites all the simulator
+    data that the first call's hand reset wrote. What the first call leaves behind are its
+    draw from the env's generator and its edits of the model (object and goal positions),
+    and those do not read the hand. So the first call runs here without its hand reset: the
+    same draws, the same model edits, the same state after the reset, bit for bit
+    (``tests/test_metaworld.py`` compares with Meta-World's own ``reset`` on every task).
+
+    Written by hand because Meta-World has no option for it; :meth:`install` keeps the
+    env's own methods and calls them, so only the skipped hand reset differs.
+    """
+
+    def __init__(self, env) -> None:
+        self.env = env
+        self.reset = env.reset  # the class' methods, bound to this env
+        self.reset_model = env.reset_model
+        self._discarded_call = False
+
+    @classmethod
+    def install(cls, env) -> LeanReset:
+        """Makes ``env.reset()`` the lean one (instance attributes over the class' methods)."""
+        lean = cls(env)
+        env.reset = lean.lean_reset
+        env.reset_model = lean.lean_reset_model
+        return lean
+
+    def lean_reset(self, *args, **kwargs):
+        self._discarded_call = True  # the first reset_model() of this reset
+        try:
+            return self.reset(*args, **kwargs)
+        finally:
+            self._discarded_call = False
+
+    def lean_reset_model(self):
+        if not self._discarded_call:  # after mj_resetData, or called on its own: in full
+            return self.reset_model()
+        self._discarded_call = False
+        self.env._reset_hand = _no_hand_reset
+        try:
+            return self.reset_model()
+        finally:
+            del self.env._reset_hand  # the class' method again
+
+
 class MetaWorldEnv(EnvBase):
     """One Meta-World task as the thesis uses it.
 
@@ -110,6 +164,7 @@ class MetaWorldEnv(EnvBase):
         # (seeded) generator rather than numpy's global one.
         self._env._freeze_rand_vec = False
         self._env.seeded_rand_vec = True
+        LeanReset.install(self._env)
         self.observation_kind = observation
         self.max_episode_steps = max_episode_steps
         set_task_specs(
