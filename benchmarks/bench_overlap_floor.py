@@ -18,6 +18,10 @@ turns, ``--chunk`` steps each, so that every drift touches all three alike:
   training's states, contacts and resets (every observation is checked equal), so this
   is the envs' own pace under the learning policies: what the training's step would
   cost if its updates were hidden completely.
+* with ``--stock-reset``, also ``stock reset``: the same replay on envs that reset with
+  Meta-World's own ``reset`` instead of :class:`~torchrl_coach.envs.metaworld.LeanReset`
+  (through the same states: both are checked equal), so that what the lean reset saves on
+  the training's stream of episodes is measured beside the rest.
 
 The worker of ``overlap`` waits idle while the other two loops run. Prints each
 repetition's ms per step of the ``N`` seeds and the ratios, then the median and range.
@@ -89,9 +93,14 @@ class Training:
 class Replay:
     """Fresh envs of the same seeds (with the teacher transform) stepping recorded actions."""
 
-    def __init__(self, cfg, first: tuple[torch.Tensor, torch.Tensor]) -> None:
+    def __init__(
+        self, cfg, first: tuple[torch.Tensor, torch.Tensor], stock_reset: bool = False
+    ) -> None:
         self.run = build_vectorized_run(cfg)
         self.env = self.run.env
+        if stock_reset:  # the class' reset and reset_model again, over LeanReset's
+            for sub_env in self.env.base_env.envs:
+                del sub_env._env.reset, sub_env._env.reset_model
         self.td = self.env.reset()
         self.equal = True
         self.steps([first[0]], [first[1]])
@@ -118,6 +127,9 @@ def main() -> None:
     parser.add_argument("--method", default="bd_coach", choices=("bd_coach", "d_coach"))
     parser.add_argument("--no-overlap", action="store_true", help="the one-process loop instead")
     parser.add_argument(
+        "--stock-reset", action="store_true", help="also replay with Meta-World's own reset"
+    )
+    parser.add_argument(
         "--set", nargs="*", default=[], help="config overrides, e.g. teacher.alpha=0.4"
     )
     args = parser.parse_args()
@@ -140,9 +152,10 @@ def main() -> None:
         bare = Bare(cfg)
         training = Training(cfg, args.steps, overlap=not args.no_overlap)
         replay = Replay(cfg, training.first)
+        stock = Replay(cfg, training.first, stock_reset=True) if args.stock_reset else None
         # bare and replay keep torch's thread count: closing a batched env raises it
         torch.set_num_threads(1)
-        totals = dict.fromkeys(("bare", name, "replay"), 0.0)
+        totals = dict.fromkeys(("bare", name, "replay", *(("stock reset",) if stock else ())), 0.0)
         turns = range(0, args.steps, args.chunk)
         # a bar on a terminal only (disable=None), so that a redirected output stays the table
         for start in tqdm(turns, desc=f"rep {rep + 1}", unit="turn", disable=None, leave=False):
@@ -151,9 +164,12 @@ def main() -> None:
             seconds, actions, observations = training.steps(n)
             totals[name] += seconds
             totals["replay"] += replay.steps(actions, observations)
+            if stock is not None:
+                totals["stock reset"] += stock.steps(actions, observations)
         training.close()
-        for loop in (bare, replay):
-            loop.run.close()
+        for loop in (bare, replay, stock):
+            if loop is not None:
+                loop.run.close()
         torch.set_num_threads(1)
         per_step = {k: v * ms for k, v in totals.items()}
         ratios = {
@@ -161,12 +177,20 @@ def main() -> None:
             f"{name} / replay": totals[name] / totals["replay"],
             "replay / bare": totals["replay"] / totals["bare"],
         }
+        if stock is not None:
+            ratios["stock reset / replay"] = totals["stock reset"] / totals["replay"]
         for k, v in {**per_step, **ratios}.items():
             table.setdefault(k, []).append(v)
         print(
             f"rep {rep + 1}: bare {per_step['bare']:6.2f} ms/step ({bare.episodes} ep)  "
             f"{name} {per_step[name]:6.2f} ({training.episodes} ep)  replay "
-            f"{per_step['replay']:6.2f} (states equal: {replay.equal})  | "
+            f"{per_step['replay']:6.2f} (states equal: {replay.equal})  "
+            + (
+                f"stock reset {per_step['stock reset']:6.2f} (states equal: {stock.equal})  "
+                if stock is not None
+                else ""
+            )
+            + "| "
             + "  ".join(f"{k} {v:4.2f}" for k, v in ratios.items())
             + f"  | load avg {load()}",
             flush=True,
