@@ -171,3 +171,48 @@ def test_lean_reset_skips_the_discarded_hand_reset(monkeypatch):
     # reset_model called on its own (not from reset) makes its hand reset
     lean._env.reset_model()
     assert substeps["lean"] == 500
+
+
+def test_puck_quaternion_is_scipys_bit_for_bit():
+    """plate-slide's quaternion: rotations take the unchecked conversion and match the
+    checked one; near-rotations (repaired by scipy) and reflections (refused) take scipy's
+    checked call."""
+    import mujoco
+    from scipy.spatial.transform import Rotation
+
+    from torchrl_coach.envs.metaworld import _proper_rotation
+
+    env = MetaWorldEnv("plate-slide", seed=0)._env
+    stock = type(env)._get_quat_objects
+    xmat = env.data.geom("puck").xmat
+    rng = np.random.default_rng(0)
+    from_mujoco = []
+    for quat in rng.normal(size=(100, 4)):
+        matrix = np.empty(9)
+        mujoco.mju_quat2Mat(matrix, quat / np.linalg.norm(quat))
+        from_mujoco.append(matrix.reshape(3, 3))
+    rotations = [*from_mujoco, *Rotation.random(100, rng=1).as_matrix()]
+    assert all(map(_proper_rotation, rotations))
+    near = [m + rng.normal(0, 1e-9, (3, 3)) for m in rotations[:20]]
+    assert not any(map(_proper_rotation, near))
+    for matrix in rotations + near:
+        xmat[:] = matrix.ravel()
+        np.testing.assert_array_equal(env._get_quat_objects(), stock(env))
+    for bad in (-np.eye(3), np.full((3, 3), np.nan)):
+        xmat[:] = bad.ravel()
+        assert not _proper_rotation(bad)
+        with pytest.raises(ValueError), np.errstate(invalid="ignore"):
+            stock(env)
+        with pytest.raises(ValueError), np.errstate(invalid="ignore"):
+            env._get_quat_objects()
+
+
+def test_puck_quaternion_takes_the_unchecked_conversion_in_episodes():
+    from torchrl_coach.envs.metaworld import _proper_rotation
+
+    env = MetaWorldEnv("plate-slide", seed=0)
+    env.raw_reset()
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        env.raw_step(rng.uniform(-1, 1, 4))
+        assert _proper_rotation(env._env.data.geom("puck").xmat.reshape(3, 3))
