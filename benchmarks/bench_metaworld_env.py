@@ -2,20 +2,24 @@
 
     python benchmarks/bench_metaworld_env.py --resets 100 --steps 3000 --repeats 5
 
-:class:`~torchrl_coach.envs.metaworld.MetaWorldEnv` makes two changes to Meta-World's env,
-both with the same states bit for bit (``tests/test_metaworld.py``):
+:class:`~torchrl_coach.envs.metaworld.MetaWorldEnv` replaces three of Meta-World's methods
+on its env (:mod:`torchrl_coach.envs.metaworld_lean`), with the same states bit for bit
+(``tests/test_metaworld.py``):
 
-* :class:`~torchrl_coach.envs.metaworld.LeanReset`: ``SawyerXYZEnv.reset`` runs the task's
-  ``reset_model()`` twice, the first time before ``mj_resetData`` wipes what that call
-  simulated; the first call's hand reset (50 x 5 physics substeps) is skipped;
-* :func:`~torchrl_coach.envs.metaworld.install_puck_quaternion` (plate-slide only): the
-  state's puck quaternion without scipy's validity checks where they must pass.
+* :class:`~torchrl_coach.envs.metaworld_lean.LeanReset`: ``SawyerXYZEnv.reset`` runs the
+  task's ``reset_model()`` twice, the first time before ``mj_resetData`` wipes what that
+  call simulated; the first call's hand reset (50 x 5 physics substeps) is skipped;
+* :func:`~torchrl_coach.envs.metaworld_lean.install_observation_assembly`: the
+  observation's hand and object values written into one array, without Meta-World's
+  splits and stacks;
+* :func:`~torchrl_coach.envs.metaworld_lean.install_puck_quaternion` (plate-slide only):
+  the state's puck quaternion without scipy's validity checks where they must pass.
 
 In each repetition, for each task, on one env (seed 0) and in alternating turns so that the
 machine's drift touches both alike: Meta-World's reset against the lean one, each after
-0-99 random steps (not timed); then ``--steps`` random steps in turns of 250 with Meta-World's
-``_get_quat_objects`` against this package's (the same function on drawer-open and
-button-press-topdown: their ratio shows the timing's own noise).
+0-99 random steps (not timed); then ``--steps`` random steps in turns of 250 with
+Meta-World's ``_get_curr_obs_combined_no_goal`` and ``_get_quat_objects`` against this
+package's.
 Prints ms per reset and per step, median [min-max] over the repetitions, and the ratios.
 """
 
@@ -31,6 +35,9 @@ from collections.abc import Callable
 import numpy as np
 
 from torchrl_coach.envs.metaworld import METAWORLD_TASKS, MetaWorldEnv
+
+#: the methods of a step that torchrl_coach.envs.metaworld_lean replaces
+STEP_METHODS = ("_get_curr_obs_combined_no_goal", "_get_quat_objects")
 
 
 def load() -> str:
@@ -66,19 +73,21 @@ def reset_turns(env: MetaWorldEnv, resets: int, rng: np.random.Generator) -> dic
 
 
 def step_turns(env: MetaWorldEnv, steps: int, rng: np.random.Generator) -> dict[str, float]:
-    """ms per step with Meta-World's ``_get_quat_objects`` and with this package's."""
+    """ms per step with Meta-World's methods and with this package's in their place."""
     mw = env._env
-    own = mw.__dict__.get("_get_quat_objects")  # plate-slide's, else None
+    own = {name: mw.__dict__[name] for name in STEP_METHODS if name in mw.__dict__}
     spent = {"stock": 0.0, "lean": 0.0}
     env.raw_reset()
     for start in range(0, steps, 250):
         n = min(250, steps - start)
         for name in spent:
-            if own is not None and name == "stock":
-                del mw._get_quat_objects  # the class' method
+            if name == "stock":
+                for method in own:
+                    delattr(mw, method)  # the class' method
             spent[name] += random_steps(env, n, rng)
-            if own is not None and name == "stock":
-                mw._get_quat_objects = own
+            if name == "stock":
+                for method, function in own.items():
+                    setattr(mw, method, function)
     return {name: 1e3 * t / steps for name, t in spent.items()}
 
 

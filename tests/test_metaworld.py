@@ -180,7 +180,7 @@ def test_puck_quaternion_is_scipys_bit_for_bit():
     import mujoco
     from scipy.spatial.transform import Rotation
 
-    from torchrl_coach.envs.metaworld import _proper_rotation
+    from torchrl_coach.envs.metaworld_lean import _proper_rotation
 
     env = MetaWorldEnv("plate-slide", seed=0)._env
     stock = type(env)._get_quat_objects
@@ -208,7 +208,7 @@ def test_puck_quaternion_is_scipys_bit_for_bit():
 
 
 def test_puck_quaternion_takes_the_unchecked_conversion_in_episodes():
-    from torchrl_coach.envs.metaworld import _proper_rotation
+    from torchrl_coach.envs.metaworld_lean import _proper_rotation
 
     env = MetaWorldEnv("plate-slide", seed=0)
     env.raw_reset()
@@ -216,3 +216,14 @@ def test_puck_quaternion_takes_the_unchecked_conversion_in_episodes():
     for _ in range(300):
         env.raw_step(rng.uniform(-1, 1, 4))
         assert _proper_rotation(env._env.data.geom("puck").xmat.reshape(3, 3))
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_lean_methods_are_installed_on_the_instance(task):
+    """The comparisons above run through the lean methods, and the class keeps its own."""
+    env = MetaWorldEnv(task, seed=0)._env
+    lean = {"reset", "reset_model", "_get_curr_obs_combined_no_goal"}
+    if task == "plate-slide":
+        lean.add("_get_quat_objects")
+    assert lean <= set(vars(env))
+    assert not lean & set(vars(_stock_metaworld(task, 0)))
