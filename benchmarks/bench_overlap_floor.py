@@ -19,7 +19,7 @@ turns, ``--chunk`` steps each, so that every drift touches all three alike:
   is the envs' own pace under the learning policies: what the training's step would
   cost if its updates were hidden completely.
 * with ``--stock-reset``, also ``stock reset``: the same replay on envs that reset with
-  Meta-World's own ``reset`` instead of :class:`~torchrl_coach.envs.metaworld.LeanReset`
+  Meta-World's own ``reset`` instead of :class:`~torchrl_coach.envs.metaworld_lean.LeanReset`
   (through the same states: both are checked equal), so that what the lean reset saves on
   the training's stream of episodes is measured beside the rest.
 

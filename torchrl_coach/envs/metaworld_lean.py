@@ -114,9 +114,9 @@ def install_puck_quaternion(env) -> None:
 
     Meta-World's plate-slide turns the puck's rotation matrix (MuJoCo's ``geom_xmat``) into
     the state's quaternion with ``Rotation.from_matrix``, whose checks (a positive
-    determinant, an orthogonal matrix, made in scipy's array-API layer) took about 80 of its
-    100 us per call here, of a step of about 530 us
-    (``benchmarks/bench_metaworld_env.py`` times the step). A matrix that passes the
+    determinant, an orthogonal matrix, made in scipy's array-API layer) cost about 110 us of
+    the task's 530 us step here (``benchmarks/bench_metaworld_env.py``, the step with and
+    without them). A matrix that passes the
     stricter :func:`_proper_rotation` is one ``from_matrix`` takes as it is, so
     ``from_matrix(assume_valid=True)`` makes the same conversion, bit for bit
     (``tests/test_metaworld.py``); any other goes to the checked call, which repairs or
@@ -140,7 +140,8 @@ def install_observation_assembly(env) -> None:
 
     Meta-World builds the hand, gripper and object part of every observation from
     ``np.split`` views of the objects' positions and quaternions and three nested
-    ``np.hstack`` calls, about 35 us of a step of 300-500 us. The values are copies of the
+    ``np.hstack`` calls, about 50 us of the 310-340 us step of drawer-open and
+    button-press-topdown (``benchmarks/bench_metaworld_env.py``). The values are copies of the
     same numbers (the hand's position, the gripper opening computed as Meta-World computes
     it, the objects' positions and quaternions, zero padding), so writing them into their
     slots of one zeroed array gives the same array bit for bit.
@@ -153,7 +154,7 @@ def install_observation_assembly(env) -> None:
         gripper = np.clip(np.linalg.norm(right.xpos - left.xpos) / 0.1, 0.0, 1.0)
         positions, quaternions = env._get_pos_objects(), env._get_quat_objects()
         if len(positions) % 3 or len(quaternions) != 4 * (len(positions) // 3):
-            raise ValueError(  # as Meta-World's asserts refuse them
+            raise ValueError(  # Meta-World's asserts and slot assignment fail on these too
                 f"{len(positions)} position and {len(quaternions)} quaternion values do not "
                 "make whole objects"
             )
