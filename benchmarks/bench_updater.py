@@ -1,19 +1,22 @@
 """``CoachUpdater.step`` on its hot path against the same updates through the general path.
 
 Records the first steps of a BD-COACH (or D-COACH) training on plate-slide,
-then replays them, in alternating chunks, through two updaters built alike:
+then replays them, in alternating chunks, through three updaters built alike:
 
 * hot path (``CoachUpdater(fast_path=True)``, what the recipes run): the
-  networks called on tensors, Adam's step by
+  networks called on tensors, their gradients in closed form
+  (:class:`~torchrl_coach.trainers.mlp_gradients.TanhMLPGradients`), Adam's step by
   :class:`~torchrl_coach.trainers.adam_step.FusedAdamStep`, corrections written by the
   buffer's writer and mini-batches drawn by its sampler;
+* hot path with autograd: the same, the gradients by ``loss.backward()``
+  (``FastPath(gradients=False)``);
 * general path (``fast_path=False``): every update through the loss modules'
   tensordict ``forward``, ``torch.optim.Adam.step``, ``buffer.add`` and
   ``buffer.sample``.
 
-Both make the same updates bit for bit (``tests/test_updater.py``); the script
-checks that the two end with equal policies, and prints the time per step
-of each and their ratio. Without the env between updates the caches stay
+All make the same updates bit for bit (``tests/test_updater.py``); the script
+checks that they end with equal policies, and prints the time per step
+of each and their ratios. Without the env between updates the caches stay
 warmer than in a training loop, so the absolute numbers are lower than
 ``bench_training_loop.py``'s. Then it times, one call at a time, the pieces the
 hot path replaces: Adam's step on each network (torch's for-each and fused
@@ -35,7 +38,7 @@ from hydra import compose, initialize_config_dir
 from torchrl_coach.modules.models import make_human_model, make_policy
 from torchrl_coach.runs.experiment import Run, TrainingSteps, build_run
 from torchrl_coach.trainers.adam_step import FusedAdamStep
-from torchrl_coach.trainers.updater import CoachUpdater
+from torchrl_coach.trainers.updater import CoachUpdater, FastPath
 
 CONFIGS = str(Path(__file__).resolve().parents[1] / "configs")
 
@@ -49,10 +52,10 @@ def make_run(method: str, seed: int) -> Run:
     return build_run(cfg)
 
 
-def make_updater(method: str, seed: int, fast_path: bool) -> CoachUpdater:
+def make_updater(method: str, seed: int, fast_path: bool | FastPath) -> CoachUpdater:
     """The recipe's updater, or one on the same run's networks and buffer with ``fast_path``."""
     run = make_run(method, seed)
-    if fast_path:
+    if fast_path is True:
         return run.updater
     recipe = run.updater
     return CoachUpdater(
@@ -135,8 +138,10 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     transitions = record(args.method, args.seed, args.steps)
+    autograd = FastPath(networks=True, buffer=True, adam=True, gradients=False)
     updaters = {
         "hot path": make_updater(args.method, args.seed, fast_path=True),
+        "hot, autograd": make_updater(args.method, args.seed, fast_path=autograd),
         "general path": make_updater(args.method, args.seed, fast_path=False),
     }
     spent = dict.fromkeys(updaters, 0.0)
@@ -151,16 +156,18 @@ def main() -> None:
                 updater.step(transition)
             spent[name] += time.perf_counter() - begin
             rng[name] = torch.get_rng_state()
-    hot, general = updaters.values()
+    hot, _, general = updaters.values()
     same = all(
         torch.equal(a, b)
-        for a, b in zip(hot.policy.state_dict().values(), general.policy.state_dict().values())
+        for other in updaters.values()
+        for a, b in zip(hot.policy.state_dict().values(), other.policy.state_dict().values())
     )
     print(f"{args.steps} recorded steps of {args.method} on plate-slide, seed {args.seed}")
     print(f"  updates: {hot.counts}; policies equal after the replay: {same}")
     for name, seconds in spent.items():
         print(f"  {name:13s}: {1e3 * seconds / len(transitions):.3f} ms/step")
     print(f"  hot / general: {spent['hot path'] / spent['general path']:.2f}")
+    print(f"  hot / hot with autograd's backward: {spent['hot path'] / spent['hot, autograd']:.2f}")
     pieces(general.buffer)
 
 

@@ -14,6 +14,7 @@ MODULES = [
     "torchrl_coach.objectives.corrective",
     "torchrl_coach.objectives.human_model",
     "torchrl_coach.trainers.masked_adam",
+    "torchrl_coach.trainers.mlp_gradients",
     "torchrl_coach.envs.transforms.teacher",
     "torchrl_coach.teachers.simulated",
     "torchrl_coach.trainers.updater",

@@ -79,7 +79,7 @@ def test_renamed_keys_train_as_the_default_keys(method):
     for fast_path in (True, False):
         got = train(method, RENAMED, fast_path=fast_path)
         # The plain networks read the renamed keys: the fast path still applies.
-        assert got.fast_path == FastPath(fast_path, fast_path, fast_path)
+        assert got.fast_path == FastPath(fast_path, fast_path, fast_path, fast_path)
         assert got.counts == want.counts
         for (name, v), w in zip(got.policy.state_dict().items(), want.policy.state_dict().values()):
             assert torch.equal(v, w), name

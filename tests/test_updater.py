@@ -166,7 +166,8 @@ def _run_updates(method, fast_path, human_model_feedback="continuous"):
     # buffer.sample, and torch.optim's step
     updater, _ = make(method, b=3, batch_size=2, fast_path=fast_path,
                       human_model_feedback=human_model_feedback)  # fmt: skip
-    assert updater.fast_path == FastPath(fast_path, fast_path, fast_path)
+    want = fast_path if isinstance(fast_path, FastPath) else FastPath(*(fast_path,) * 4)
+    assert updater.fast_path == want
     torch.manual_seed(1)
     steps = [transition(h) for h in SEQUENCE * 4]
     torch.manual_seed(2)  # the buffer's sampling draws
@@ -178,10 +179,15 @@ def _run_updates(method, fast_path, human_model_feedback="continuous"):
     "method, human_model_feedback",
     [("d_coach", "continuous"), ("bd_coach", "continuous"), ("bd_coach", "rounded")],
 )
+@pytest.mark.parametrize(
+    "fast_path",
+    [True, FastPath(networks=True, buffer=True, adam=True, gradients=False)],
+    ids=["closed-form gradients", "autograd"],
+)
 def test_hot_path_equals_the_losses_buffer_sample_and_torch_adam_bit_for_bit(
-    method, human_model_feedback
+    method, human_model_feedback, fast_path
 ):
-    fast, fast_infos = _run_updates(method, True, human_model_feedback)
+    fast, fast_infos = _run_updates(method, fast_path, human_model_feedback)
     slow, slow_infos = _run_updates(method, False, human_model_feedback)
     assert fast_infos == slow_infos and fast.counts == slow.counts
     assert fast.counts["policy_batch"] > 0
@@ -227,7 +233,7 @@ def test_a_buffer_with_a_transform_or_another_sampler_is_used_through_its_own_ca
     with_transform = make_correction_buffer(100, batch_size=2)
     with_transform.append_transform(Transform())  # an identity, but a transform
     updater = updater_with(with_transform)
-    assert updater.fast_path == FastPath(networks=True, buffer=False, adam=True)
+    assert updater.fast_path == FastPath(networks=True, buffer=False, adam=True, gradients=True)
     for h in SEQUENCE:
         updater.step(transition(h))
     assert updater.counts["policy_batch"] > 0 and len(with_transform) == 5

@@ -71,6 +71,11 @@ class StackedMLP:
         self.params = params
         self._template = copy.deepcopy(template)
 
+    def layer_modules(self) -> list[nn.Module]:
+        """The layers of one run's network, in order (the template's; not the stacked
+        parameters)."""
+        return list(self._template.module.children())
+
     def leaves(self, runs: torch.Tensor | None) -> list[torch.Tensor]:
         """Autograd leaves for the parameters of ``runs`` (all runs if ``None``)."""
         if runs is None or len(runs) == self.num_runs:

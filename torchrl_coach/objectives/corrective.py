@@ -101,21 +101,29 @@ def policy_loss_from_human_model(
         ...     predicted, human_model, 1.0, -1.0, 1.0, reduction="none", rounded=True)
         tensor([[0.0000, 0.5000, 0.0000]])
     """
+    target = human_model_target(
+        predicted_action.detach(), human_model, error_magnitude, low, high, rounded=rounded
+    )
+    return half_squared_error(predicted_action, target, reduction=reduction, run_dims=run_dims)
+
+
+def human_model_target(
+    action: torch.Tensor,
+    human_model: Callable[[torch.Tensor], torch.Tensor],
+    error_magnitude: torch.Tensor | float,
+    low: torch.Tensor | float,
+    high: torch.Tensor | float,
+    *,
+    rounded: bool = False,
+) -> torch.Tensor:
+    """BD-COACH's label ``clip(a + e H(s, a))`` of a replayed state, ``a = pi(s)``
+    (Algorithm 4, line 16), not differentiated; ``rounded``: ``H`` rounded as in
+    :func:`policy_loss_from_human_model`. ``human_model(a)`` returns ``H(s, a)``."""
     with torch.no_grad():
-        action = predicted_action.detach()
         feedback = human_model(action)
         if rounded:
             feedback = rounded_feedback(feedback)
-    return corrective_policy_loss(
-        predicted_action,
-        action,
-        feedback,
-        error_magnitude,
-        low,
-        high,
-        reduction=reduction,
-        run_dims=run_dims,
-    )
+        return corrective_target(action, feedback, error_magnitude, low, high)
 
 
 def _as_vector(value: torch.Tensor | float | list[float], name: str) -> torch.Tensor:

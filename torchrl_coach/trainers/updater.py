@@ -8,9 +8,9 @@ acts at step ``t`` has then absorbed every update of the steps before ``t``.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -24,72 +24,16 @@ from torchrl_coach.objectives.corrective import (
     HUMAN_MODEL_FEEDBACK,
     CorrectivePolicyLoss,
     corrective_policy_loss,
+    corrective_target,
+    human_model_target,
     policy_loss_from_human_model,
 )
 from torchrl_coach.objectives.human_model import HumanModelLoss, human_model_loss
 from torchrl_coach.trainers.adam_step import FusedAdamStep
+from torchrl_coach.trainers.mlp_gradients import TanhMLPGradients
+from torchrl_coach.trainers.schedule import METHODS, Method, StepPlan, check_method, plan_step
 
-METHODS = ("d_coach", "bd_coach", "coach")
-Method = Literal["d_coach", "bd_coach", "coach"]
-
-
-def check_method(method: str) -> str:
-    """``"bd-coach"``/``"BD_COACH"`` -> ``"bd_coach"``; raises on anything else."""
-    name = method.lower().replace("-", "_")
-    if name not in METHODS:
-        raise ValueError(f"unknown method {method!r}; choose one of {list(METHODS)}.")
-    return name
-
-
-@dataclass(frozen=True)
-class StepPlan:
-    """The updates of one time step, in the order they are made.
-
-    Each field is a bool, or a bool tensor with one entry per run when
-    planning several independent runs at once.
-    """
-
-    single_update: Any
-    batch_before_append: Any
-    append: Any
-    batch_update: Any
-
-
-def plan_step(
-    method: str, t: int, corrected: Any, buffer_len: Any, batch_size: int, b: int
-) -> StepPlan:
-    """Which updates Algorithm 2 (COACH), 3 (D-COACH) or 4 (BD-COACH) makes at step ``t``.
-
-    ``corrected`` says whether ``h_t != 0`` and ``buffer_len`` is the buffer's
-    size before step ``t``; both may be tensors (one entry per run), and the
-    plan is then made elementwise. Batch updates need a full mini-batch in the
-    buffer.
-    """
-    scheduled = t % b == 0
-    ready_after_append = (buffer_len + corrected) >= batch_size
-    if method == "coach":
-        # Algorithm 2: lines 7-11, the single update only; nothing is stored or replayed.
-        return StepPlan(
-            single_update=corrected,
-            batch_before_append=corrected & False,
-            append=corrected & False,
-            batch_update=corrected & False,
-        )
-    if method == "bd_coach":
-        # Algorithm 4: lines 7-12, then lines 13-18 on a correction or every b steps.
-        return StepPlan(
-            single_update=corrected,
-            batch_before_append=corrected & False,
-            append=corrected,
-            batch_update=(corrected | scheduled) & ready_after_append,
-        )
-    # Algorithm 3: lines 7-13 (batch update before the append), then lines 14-16.
-    return StepPlan(
-        single_update=corrected,
-        batch_before_append=corrected & (buffer_len >= batch_size),
-        append=corrected,
-        batch_update=scheduled & ready_after_append,
-    )
+__all__ = ["METHODS", "CoachUpdater", "FastPath", "StepPlan", "check_method", "plan_step"]
 
 
 def check_update_settings(
@@ -212,11 +156,16 @@ class FastPath:
             buffer transform.
         adam: Adam's steps are :class:`~torchrl_coach.trainers.adam_step.FusedAdamStep`'s,
             rather than ``optimizer.step()``.
+        gradients: the losses' gradients are computed in closed form by
+            :class:`~torchrl_coach.trainers.mlp_gradients.TanhMLPGradients` (autograd's
+            kernels, without its graph), rather than by ``loss.backward()``. Needs
+            ``networks`` and ``Linear``/``Tanh`` MLPs (the thesis' networks).
     """
 
     networks: bool = False
     buffer: bool = False
     adam: bool = False
+    gradients: bool = False
 
 
 class CoachUpdater:
@@ -267,7 +216,9 @@ class CoachUpdater:
             :class:`FastPath`; :attr:`fast_path` says which parts apply).
             ``False`` makes every update through the loss modules' ``forward``,
             ``buffer.add``/``buffer.sample`` and ``optimizer.step()``, as a
-            loop of one's own with TorchRL's pieces would.
+            loop of one's own with TorchRL's pieces would. A :class:`FastPath`
+            asks for the parts whose fields are ``True`` (each where it applies),
+            e.g. to time one part against the general path.
 
     Each buffer entry holds ``s_t`` at ``observation_key``, ``a_t`` at
     ``action_key`` and ``h_t`` at ``feedback_key``; the losses read those keys
@@ -289,7 +240,7 @@ class CoachUpdater:
         >>> updater.step(step)["human_model_update"]
         True
         >>> updater.fast_path
-        FastPath(networks=True, buffer=True, adam=True)
+        FastPath(networks=True, buffer=True, adam=True, gradients=True)
     """
 
     def __init__(
@@ -309,7 +260,7 @@ class CoachUpdater:
         action_key: NestedKey = "action",
         feedback_key: NestedKey = "feedback",
         predicted_feedback_key: NestedKey = "predicted_feedback",
-        fast_path: bool = True,
+        fast_path: bool | FastPath = True,
     ) -> None:
         self.method = check_method(method)
         if self.method == "bd_coach" and human_model is None:
@@ -400,11 +351,25 @@ class CoachUpdater:
             and type(buffer.sampler) is RandomSampler
             and not (transform is not None and len(transform))
         )
+        # The fast path's gradients: for tanh MLPs (the thesis' networks), in closed form
+        # into gradient tensors kept between updates, the same bits as loss.backward().
+        wanted = fast_path if isinstance(fast_path, FastPath) else FastPath(*(bool(fast_path),) * 4)
+        networks = wanted.networks and networks
+        self._policy_grads = self._human_model_grads = None
+        if wanted.gradients and networks:
+            self._policy_grads = TanhMLPGradients.of(self._policy_net)
+            self._human_model_grads = TanhMLPGradients.of(self._human_model_net)
+        gradients = self._policy_grads is not None and (
+            self.human_model is None or self._human_model_grads is not None
+        )
         self._fast_path = FastPath(
-            networks=fast_path and networks, buffer=fast_path and plain_buffer, adam=fast_path
+            networks=networks,
+            buffer=wanted.buffer and plain_buffer,
+            adam=wanted.adam,
+            gradients=gradients,
         )
         # The optimizers' steps without torch.optim's per-call bookkeeping (same kernel).
-        make_step = FusedAdamStep if fast_path else _OptimizerStep
+        make_step = FusedAdamStep if wanted.adam else _OptimizerStep
         self._policy_step = make_step(self.policy_optimizer)
         self._human_model_step = (
             None if self.human_model_optimizer is None else make_step(self.human_model_optimizer)
@@ -478,7 +443,24 @@ class CoachUpdater:
         adam.zero_grad()
         loss.backward()
         adam.step()
-        loss = loss.detach()
+        self._record_loss(name, loss.detach())
+
+    def _closed_form_step(
+        self,
+        name: str,
+        grads: TanhMLPGradients,
+        adam: FusedAdamStep,
+        inputs: torch.Tensor,
+        target_of: Callable[[torch.Tensor], torch.Tensor],
+    ) -> None:
+        """:meth:`_optimize` of the loss ``0.5 * mean((net(inputs) - target)^2)``, with
+        ``target = target_of(net(inputs))`` and the gradient in closed form."""
+        activations = grads.forward(inputs)
+        loss = grads.half_squared_error_backward(activations, target_of(activations[-1]))
+        adam.step()  # the gradients were overwritten: nothing to zero
+        self._record_loss(name, loss)
+
+    def _record_loss(self, name: str, loss: torch.Tensor) -> None:
         if name in self._loss_sums:
             self._loss_sums[name] += loss
             self._loss_counts[name] += 1
@@ -495,9 +477,19 @@ class CoachUpdater:
         obs, action, h = (t.unsqueeze(0) for t in tensors) if one else tensors
         return corrective_policy_loss(self._policy_net(obs), action, h, *self._bounds)
 
+    def _corrective_step(self, name: str, entries: TensorDictBase, one: bool = False) -> None:
+        """One Adam step of the policy onto ``clip(a + e h)`` of ``entries`` (one entry taken
+        as a batch of one with ``one=True``)."""
+        if not self._fast_path.gradients:
+            self._optimize(name, self._corrective_loss(entries, one), self._policy_step)
+            return
+        tensors = (entries.get(k) for k in self._entry_keys)
+        obs, action, h = (t.unsqueeze(0) for t in tensors) if one else tensors
+        target = corrective_target(action, h, *self._bounds)
+        self._closed_form_step(name, self._policy_grads, self._policy_step, obs, lambda _: target)
+
     def _single_update(self, correction: TensorDictBase) -> None:
-        loss = self._corrective_loss(correction, one=True)
-        self._optimize("loss_single_update", loss, self._policy_step)
+        self._corrective_step("loss_single_update", correction, one=True)
         self.counts["single"] += 1
 
     def _append(self, correction: TensorDictBase) -> None:
@@ -518,8 +510,11 @@ class CoachUpdater:
     def _batch_update(self) -> None:
         batch = self._sample()
         if self.human_model is None:  # D-COACH: regress onto the stored clip(a + e h)
-            self._optimize("loss_batch_update", self._corrective_loss(batch), self._policy_step)
+            self._corrective_step("loss_batch_update", batch)
             self.counts["policy_batch"] += 1
+            return
+        if self._fast_path.gradients:
+            self._closed_form_batch_update(batch)
             return
         if self._fast_path.networks:
             obs, action, h = (batch.get(k) for k in self._entry_keys)
@@ -539,6 +534,35 @@ class CoachUpdater:
         else:  # the states only: the stored a and h are not read
             loss = self.policy_batch_loss(batch.select(self.observation_key))["loss_policy"]
         self._optimize("loss_batch_update", loss, self._policy_step)
+        self.counts["policy_batch"] += 1
+
+    def _closed_form_batch_update(self, batch: TensorDictBase) -> None:
+        """BD-COACH's batch update (Algorithm 4, lines 14-17) with closed-form gradients:
+        the human model on the mini-batch, then the policy on its states, labelled
+        ``clip(pi(s) + e H(s, pi(s)))`` by the updated human model."""
+        obs, action, h = (batch.get(k) for k in self._entry_keys)
+        human_model = self._human_model_grads
+        # torchrl's MLP concatenates its inputs (state, action) along the last dim
+        self._closed_form_step(
+            "loss_human_model",
+            human_model,
+            self._human_model_step,
+            torch.cat([obs, action], -1),
+            lambda _: h,
+        )
+        self.counts["human_model"] += 1
+
+        def labels(predicted: torch.Tensor) -> torch.Tensor:
+            return human_model_target(
+                predicted,
+                lambda action: human_model.forward(torch.cat([obs, action], -1))[-1],
+                *self._bounds,
+                rounded=self._rounded,
+            )
+
+        self._closed_form_step(
+            "loss_batch_update", self._policy_grads, self._policy_step, obs, labels
+        )
         self.counts["policy_batch"] += 1
 
     # --- reporting and checkpoints -------------------------------------------------------

@@ -21,10 +21,12 @@ the runs that make it:
   (:mod:`~torchrl_coach.trainers.vectorized_hg_dagger`) builds on it too.
 * :class:`VectorizedCoachUpdater`: the schedule of
   :func:`~torchrl_coach.trainers.updater.plan_step` (elementwise over the runs) and the
-  loss functions the single run's losses call (:func:`corrective_policy_loss`,
-  :func:`policy_loss_from_human_model`, :func:`human_model_loss`, reduced per
-  run), applied to the runs that update; the others are left exactly as they
-  are, optimizer state included.
+  losses of the single run (the half squared error onto :func:`corrective_target`, onto
+  :func:`human_model_target`, or onto the stored ``h`` for the human model, reduced per
+  run; their gradients in closed form by
+  :class:`~torchrl_coach.trainers.mlp_gradients.StackedTanhMLPGradients`, autograd's
+  bits, where the networks are tanh MLPs), applied to the runs that update; the others
+  are left exactly as they are, optimizer state included.
 
 :func:`~torchrl_coach.runs.many_seeds.build_vectorized_run` makes such a stack
 from the training config, and ``recipes/train.py num_seeds=16`` trains it.
@@ -48,13 +50,14 @@ from torchrl_coach.data.buffer import CORRECTION_KEYS
 from torchrl_coach.data.stacked import StackedCorrectionBuffer
 from torchrl_coach.envs.transforms.teacher import has_feedback
 from torchrl_coach.modules.stacked import StackedMLP, StackedPolicy
+from torchrl_coach.objectives.common import half_squared_error
 from torchrl_coach.objectives.corrective import (
     CorrectivePolicyLoss,
-    corrective_policy_loss,
-    policy_loss_from_human_model,
+    corrective_target,
+    human_model_target,
 )
-from torchrl_coach.objectives.human_model import human_model_loss
 from torchrl_coach.trainers.masked_adam import MaskedAdam
+from torchrl_coach.trainers.mlp_gradients import StackedTanhMLPGradients
 from torchrl_coach.trainers.updater import (
     check_keys,
     check_method,
@@ -83,8 +86,10 @@ class StackedUpdates:
     human_model_net: StackedMLP | None
     human_model_optimizer: MaskedAdam | None
 
-    def __init__(self, num_runs: int) -> None:
+    def __init__(self, num_runs: int, *, closed_form: bool = True) -> None:
         self.num_runs = num_runs
+        self.closed_form = closed_form
+        self._closed_forms: dict[int, StackedTanhMLPGradients | None] = {}
         self._loss_sums: dict[str, torch.Tensor] = {}
         self._loss_counts: dict[str, torch.Tensor] = {}
 
@@ -134,10 +139,61 @@ class StackedUpdates:
         loss = loss_of(net(leaves, *inputs))
         # Runs do not share parameters: the gradient of the sum is each run's own.
         grads = torch.autograd.grad(loss.sum(), leaves)
+        self._step_and_record(name, optimizer, runs, grads, loss, dense)
+
+    def _step_and_record(
+        self,
+        name: str,
+        optimizer: MaskedAdam,
+        runs: torch.Tensor,
+        grads: Sequence[torch.Tensor],
+        loss: torch.Tensor,
+        dense: bool,
+    ) -> None:
         optimizer.step(runs, grads, stacked=dense)
         if dense and len(runs) != self.num_runs:
             loss = loss.index_select(0, runs)
         self._record(name, runs, loss)
+
+    def _closed_form_of(self, net: StackedMLP) -> StackedTanhMLPGradients | None:
+        if not self.closed_form:
+            return None
+        if id(net) not in self._closed_forms:
+            self._closed_forms[id(net)] = StackedTanhMLPGradients.of(net)
+        return self._closed_forms[id(net)]
+
+    def _fit(
+        self,
+        name: str,
+        net: StackedMLP,
+        optimizer: MaskedAdam,
+        runs: torch.Tensor,
+        inputs: Sequence[torch.Tensor],
+        target_of: Callable[[torch.Tensor], torch.Tensor],
+        dense: bool = False,
+    ) -> None:
+        """:meth:`_optimize` of each run's ``0.5 * mean((y - target)^2)``, ``y = net(inputs)``
+        and ``target = target_of(y)`` (not differentiated): the loss of every update of
+        D-COACH and BD-COACH. Its gradient is computed in closed form
+        (:class:`~torchrl_coach.trainers.mlp_gradients.StackedTanhMLPGradients`, autograd's
+        bits) where ``net`` is a tanh MLP and ``closed_form`` is on, else by autograd."""
+        closed_form = self._closed_form_of(net)
+        if closed_form is None:
+
+            def loss_of(predicted: torch.Tensor) -> torch.Tensor:
+                target = target_of(predicted.detach())
+                return half_squared_error(predicted, target, run_dims=1)
+
+            self._optimize(name, net, optimizer, runs, inputs, loss_of, dense)
+            return
+        every_run = dense or len(runs) == self.num_runs  # as net.leaves: no copy then
+        params = net.params if every_run else [p.index_select(0, runs) for p in net.params]
+        x = inputs[0] if len(inputs) == 1 else torch.cat(list(inputs), -1)
+        activations = closed_form.forward(params, x)
+        loss, grads = closed_form.half_squared_error_backward(
+            params, activations, target_of(activations[-1])
+        )
+        self._step_and_record(name, optimizer, runs, grads, loss, dense)
 
     def pop_losses(self) -> dict[str, torch.Tensor]:
         """Per-run mean of each loss since the last call, ``(R,)`` (NaN: no such update)."""
@@ -210,6 +266,8 @@ class VectorizedCoachUpdater(StackedUpdates):
         human_models: one human model per run, required for BD-COACH.
         buffer_sampling_rate, policy_lr, human_model_lr, human_model_feedback,
             observation_key, action_key, feedback_key: as in ``CoachUpdater``.
+        closed_form: the gradients of tanh-MLP networks in closed form (the same bits as
+            autograd's, fewer calls and allocations); ``False``: by autograd.
 
     Examples:
         >>> import torch
@@ -244,8 +302,9 @@ class VectorizedCoachUpdater(StackedUpdates):
         observation_key: NestedKey = "observation",
         action_key: NestedKey = "action",
         feedback_key: NestedKey = "feedback",
+        closed_form: bool = True,
     ) -> None:
-        super().__init__(len(policies))
+        super().__init__(len(policies), closed_form=closed_form)
         self.method = check_method(method)
         if self.method == "bd_coach" and (human_models is None or not human_models):
             raise ValueError("method='bd_coach' needs human_models (H(s, a), one per run).")
@@ -260,12 +319,7 @@ class VectorizedCoachUpdater(StackedUpdates):
         bounds = CorrectivePolicyLoss(
             policies[0], error_magnitude=error_magnitude, action_spec=action_spec, functional=False
         )
-        self._bounds = {  # the keywords of the losses' functions, reduced per run
-            "error_magnitude": bounds.error_magnitude,
-            "low": bounds.action_low,
-            "high": bounds.action_high,
-            "run_dims": 1,
-        }
+        self._bounds = (bounds.error_magnitude, bounds.action_low, bounds.action_high)
         self.buffer = buffer
         self.b = buffer_sampling_rate
         self.observation_key, self.action_key, self.feedback_key = check_keys(
@@ -337,20 +391,21 @@ class VectorizedCoachUpdater(StackedUpdates):
         name: str,
         runs: torch.Tensor,
         inputs: Sequence[torch.Tensor],
-        loss_of: Callable,
+        target_of: Callable[[torch.Tensor], torch.Tensor],
         dense: bool = False,
     ) -> None:
-        """:meth:`_optimize` of the human models for ``"loss_human_model"``, else of the
+        """:meth:`_fit` of the human models for ``"loss_human_model"``, else of the
         policies."""
         if name == "loss_human_model":
             net, optimizer = self.human_model_net, self.human_model_optimizer
         else:
             net, optimizer = self.policy_net, self.policy_optimizer
-        self._optimize(name, net, optimizer, runs, inputs, loss_of, dense)
+        self._fit(name, net, optimizer, runs, inputs, target_of, dense)
 
-    def _corrective_loss(self, action: torch.Tensor, feedback: torch.Tensor) -> Callable:
-        """The policy's loss onto ``clip(a + e h)``, per run."""
-        return partial(corrective_policy_loss, action=action, feedback=feedback, **self._bounds)
+    def _corrective_target(self, action: torch.Tensor, feedback: torch.Tensor) -> Callable:
+        """The policy's target ``clip(a + e h)`` (:func:`corrective_policy_loss`'s)."""
+        target = corrective_target(action, feedback, *self._bounds)
+        return lambda _: target
 
     def _single_update(self, runs: torch.Tensor, step: Mapping[str, torch.Tensor]) -> None:
         """The single update of ``runs`` on their rows of ``step`` (every run's ``s, a, h``)."""
@@ -358,8 +413,8 @@ class VectorizedCoachUpdater(StackedUpdates):
         obs, action, feedback = (
             (step[k] if dense else step[k][runs]).unsqueeze(-2) for k in CORRECTION_KEYS
         )
-        loss_of = self._corrective_loss(action, feedback)
-        self._step_networks("loss_single_update", runs, [obs], loss_of, dense)
+        target_of = self._corrective_target(action, feedback)
+        self._step_networks("loss_single_update", runs, [obs], target_of, dense)
         self.counts["single"][runs] += 1
 
     def _batch_update(self, runs: torch.Tensor) -> None:
@@ -370,24 +425,23 @@ class VectorizedCoachUpdater(StackedUpdates):
             self._pad(runs, batch[k]) if dense else batch[k] for k in CORRECTION_KEYS
         )
         if self.human_model_net is None:  # D-COACH: regress onto the stored clip(a + e h)
-            loss_of = self._corrective_loss(action, feedback)
-            self._step_networks("loss_batch_update", runs, [obs], loss_of, dense)
+            target_of = self._corrective_target(action, feedback)
+            self._step_networks("loss_batch_update", runs, [obs], target_of, dense)
             self.counts["policy_batch"][runs] += 1
             return
-        with timeit("vec/human_model_update"):
-            loss_of = partial(human_model_loss, feedback=feedback, run_dims=1)
-            self._step_networks("loss_human_model", runs, [obs, action], loss_of, dense)
+        with timeit("vec/human_model_update"):  # human_model_loss: onto the stored h
+            self._step_networks("loss_human_model", runs, [obs, action], lambda _: feedback, dense)
         self.counts["human_model"][runs] += 1
-        # The same replayed states, labelled by the freshly updated human models.
+        # The same replayed states, labelled by the freshly updated human models
+        # (policy_loss_from_human_model's target).
         net = self.human_model_net
         params = net.params if dense else [p.index_select(0, runs) for p in net.params]
-        human_model = partial(net, params, obs)
+        labels = partial(
+            human_model_target,
+            human_model=partial(net, params, obs),
+            rounded=self._rounded,
+            **dict(zip(("error_magnitude", "low", "high"), self._bounds)),
+        )
         with timeit("vec/policy_batch_update"):
-            loss_of = partial(
-                policy_loss_from_human_model,
-                human_model=human_model,
-                rounded=self._rounded,
-                **self._bounds,
-            )
-            self._step_networks("loss_batch_update", runs, [obs], loss_of, dense)
+            self._step_networks("loss_batch_update", runs, [obs], labels, dense)
         self.counts["policy_batch"][runs] += 1
