@@ -10,6 +10,9 @@ Each repetition runs, one after the other, as fresh processes (imports included)
   config (BD-COACH, plate-slide, the thesis' teacher, an evaluation of 5
   episodes every 2500 steps, checkpoints), its CSV logs in a temporary folder;
 * ``recipe, overlap``: the same with ``overlap=true``;
+* with ``--torchrl-collector``, also ``recipe, torchrl collector``: the same with
+  ``collector=torchrl`` (TorchRL's ``Collector`` drives the steps instead of the loop's
+  own in-process stepping, the same training);
 * with ``--method d_coach``, D-COACH instead.
 
 Prints each process' seconds, its ratio to the bare process of the same
@@ -94,6 +97,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--method", default="bd_coach")
     parser.add_argument("--breakdown", action="store_true")
+    parser.add_argument("--torchrl-collector", action="store_true")
     args = parser.parse_args()
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "osmesa")}
     here = str(Path(__file__).resolve().parent)
@@ -104,7 +108,10 @@ def main() -> None:
         flush=True,
     )
     parts: dict[str, list[float]] = {}
-    ratios: dict[str, list[float]] = {"recipe": [], "recipe, overlap": []}
+    variants = {"recipe": [], "recipe, overlap": ["overlap=true"]}
+    if args.torchrl_collector:
+        variants["recipe, torchrl collector"] = ["collector=torchrl"]
+    ratios: dict[str, list[float]] = {k: [] for k in variants}
     seconds: dict[str, list[float]] = {"bare": [], **{k: [] for k in ratios}}
     for rep in range(args.repeats):
         with tempfile.TemporaryDirectory() as tmp:
@@ -117,8 +124,10 @@ def main() -> None:
                 f"hydra.run.dir={tmp}/run",
             ]
             t_bare = timed(bare, env)
-            t_recipe = timed(recipe, env)
-            t_overlap = timed([*recipe[:-1], "overlap=true", f"hydra.run.dir={tmp}/overlap"], env)
+            times = {
+                name: timed([*recipe[:-1], *extra, f"hydra.run.dir={tmp}/{i}"], env)
+                for i, (name, extra) in enumerate(variants.items())
+            }
             if args.breakdown:
                 timed_parts = breakdown(
                     [*recipe[2:-1], "overlap=true", f"hydra.run.dir={tmp}/breakdown"], env
@@ -130,20 +139,20 @@ def main() -> None:
                     + "  ".join(f"{k} {v:.1f}" for k, v in timed_parts.items()),
                     flush=True,
                 )
-        for key, t in (("bare", t_bare), ("recipe", t_recipe), ("recipe, overlap", t_overlap)):
+        seconds["bare"].append(t_bare)
+        for key, t in times.items():
             seconds[key].append(t)
-        ratios["recipe"].append(t_recipe / t_bare)
-        ratios["recipe, overlap"].append(t_overlap / t_bare)
+            ratios[key].append(t / t_bare)
         print(
-            f"rep {rep + 1}: bare {t_bare:.1f} s  recipe {t_recipe:.1f} s "
-            f"({t_recipe / t_bare:.2f}x)  overlap {t_overlap:.1f} s ({t_overlap / t_bare:.2f}x)"
-            f"  | load avg {' '.join(f'{x:.1f}' for x in os.getloadavg())}",
+            f"rep {rep + 1}: bare {t_bare:.1f} s  "
+            + "  ".join(f"{k} {t:.1f} s ({t / t_bare:.2f}x)" for k, t in times.items())
+            + f"  | load avg {' '.join(f'{x:.1f}' for x in os.getloadavg())}",
             flush=True,
         )
     print("\nmedian [min-max] over the repetitions:")
     for key, values in seconds.items():
         line = (
-            f"  {key:16s} {statistics.median(values):7.1f} s [{min(values):.1f}-{max(values):.1f}]"
+            f"  {key:27s} {statistics.median(values):7.1f} s [{min(values):.1f}-{max(values):.1f}]"
         )
         if key in ratios:
             r = ratios[key]

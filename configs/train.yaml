@@ -39,6 +39,7 @@ eval_interval: 2500          # steps between evaluations
 eval_episodes: 5             # the thesis evaluates each policy five times
 num_threads: 1               # torch threads; small batches run fastest on one
 overlap: false               # true: the env steps in a 2nd process while this one updates (needs 2 free cores)
+collector: lean              # single runs: lean (the env stepped by the loop itself) | torchrl (TorchRL's Collector); the same steps
 progress: true               # tqdm progress bar
 checkpoint: true             # save the run state at every evaluation
 resume: null                 # a run folder to continue from its last checkpoint

@@ -109,9 +109,15 @@ def main(cfg: DictConfig) -> dict:
     video = make_eval_video(cfg, run_dir, loggers, counters["step"] // int(cfg.eval_interval))
 
     first_step, episode = counters["step"] + 1, counters["episode"]
-    # A TorchRL collector of one step per batch, or (overlap=true) the env stepping in a
-    # second process while this one makes the updates; the steps and updates are the same.
-    steps = TrainingSteps(run, int(cfg.total_steps) - counters["step"], overlap=cfg.overlap)
+    # A collector of one step per batch (the env stepped here, or with collector=torchrl by
+    # TorchRL's Collector), or (overlap=true) the env stepping in a second process while this
+    # one makes the updates; the steps and updates are the same.
+    steps = TrainingSteps(
+        run,
+        int(cfg.total_steps) - counters["step"],
+        overlap=cfg.overlap,
+        collector=cfg.get("collector", "lean"),
+    )
     episode_steps, episode_corrections = 0, 0
     interval_steps, interval_corrections = 0, 0
     last_eval: dict = {"success_rate": float("nan")}

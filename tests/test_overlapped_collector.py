@@ -47,8 +47,9 @@ def _plain_batches(policy, on_step):
     return batches
 
 
+@pytest.mark.parametrize("in_process", [False, True], ids=["worker", "in process"])
 @pytest.mark.parametrize("oracle_in_worker", [False, True])
-def test_the_batches_and_updates_are_those_of_torchrls_collector(oracle_in_worker):
+def test_the_batches_and_updates_are_those_of_torchrls_collector(oracle_in_worker, in_process):
     # on_step changes the policy a little at every step, as an update does: the action of
     # step t + 1 must come from the policy after the update of step t in both loops
     def on_step(policy):
@@ -72,7 +73,9 @@ def test_the_batches_and_updates_are_those_of_torchrls_collector(oracle_in_worke
         on_step=on_step(policy),
         template=FACTORY().fake_tensordict(),
         oracle=oracle if oracle_in_worker else None,
+        in_process=in_process,
     )
+    assert collector.worker.start_method != "in-process" or in_process
     assert isinstance(collector, BaseCollector) and len(collector) == STEPS
     overlapped, updates = [], []
     for batch in collector:

@@ -119,6 +119,7 @@ TRAIN_SETTINGS = [
     ("teacher.tau=-1", "teacher.tau"),
     ("observation=pixels", "observation"),
     ("overlap=sometimes", "overlap='sometimes'"),
+    ("collector=ray", "collector='ray'"),
     ("overlap=true num_seeds=2 batched_env=parallel", "overlap=true steps the envs in one"),
     ("seed=abc", "seed='abc'"),
     ("seed=-1", "seed=-1"),
@@ -175,14 +176,16 @@ def test_evaluate_on_a_folder_without_models(tmp_path):
     assert proc.returncode == INPUT_ERROR and "no config.yaml there" in proc.stderr
 
 
-def test_overlapped_steps_train_exactly_as_the_collector(tmp_path):
-    # The env stepping in a second process while the updates run must change nothing but
-    # the wall time: same feedback, corrections, losses, success and final networks.
+@pytest.mark.parametrize("driver", ["overlap=true", "collector=lean"])
+def test_overlapped_steps_train_exactly_as_the_collector(tmp_path, driver):
+    # The env stepping in a second process while the updates run, or stepped by the loop
+    # itself instead of TorchRL's Collector, must change nothing but the wall time: same
+    # feedback, corrections, losses, success and final networks.
     runs = {}
-    for overlap in ("false", "true"):
+    for overlap, setting in (("false", "collector=torchrl"), ("true", driver)):
         run_dir = tmp_path / overlap
         short = ("total_steps=300", "eval_interval=150", "eval_episodes=2")
-        train(run_dir, f"overlap={overlap}", *short, "env.max_episode_steps=100")
+        train(run_dir, setting, *short, "env.max_episode_steps=100")
         evals = read_scalars(run_dir, prefix="eval/")
         episodes = read_scalars(run_dir, prefix="episode/")
         models = torch.load(run_dir / "models.pt", weights_only=True)

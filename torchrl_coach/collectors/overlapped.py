@@ -14,6 +14,11 @@ bit.
 The one thing a plain collector does not have is ``on_step``: the updates must happen
 between the env's start and its end, so the collector calls them, and keeps their answer
 for the batch it yields in :attr:`OverlappedCollector.last_update`.
+
+With ``in_process=True`` the env steps in this process instead
+(:class:`~torchrl_coach.envs.env_worker.LocalEnvStepper`), after the step's updates: the
+same loop and the same batches on one core, without the per-step work that TorchRL's
+``Collector`` does for a batch of one step (what ``recipes/train.py`` runs by default).
 """
 
 from __future__ import annotations
@@ -28,7 +33,7 @@ from tensordict.nn import TensorDictModule
 from torchrl.collectors import BaseCollector
 from torchrl.envs import EnvBase
 
-from torchrl_coach.envs.env_worker import EnvWorker, overlapped_steps
+from torchrl_coach.envs.env_worker import EnvWorker, LocalEnvStepper, overlapped_steps
 from torchrl_coach.teachers.simulated import Oracle, Teacher
 
 
@@ -65,6 +70,8 @@ class OverlappedCollector(BaseCollector):
             teacher asks its own oracle here).
         feedback_key: where ``h_t`` goes under ``"next"``.
         start_method: how the child starts (see :class:`EnvWorker`).
+        in_process: the env made and stepped in this process, after each step's updates
+            (no child, no second core needed); the same batches.
 
     Examples:
         >>> from torchrl_coach import SimulatedTeacher, make_policy
@@ -95,6 +102,7 @@ class OverlappedCollector(BaseCollector):
         oracle: Oracle | None = None,
         feedback_key: str = "feedback",
         start_method: str | None = None,
+        in_process: bool = False,
     ) -> None:
         super().__init__()
         if int(total_frames) < 0:
@@ -103,7 +111,13 @@ class OverlappedCollector(BaseCollector):
         self.frames_per_batch = self.requested_frames_per_batch = 1
         self.policy, self.teacher, self.on_step = policy, teacher, on_step
         self.feedback_key = feedback_key
-        self.worker = EnvWorker(create_env_fn, template, oracle=oracle, start_method=start_method)
+        self.worker: EnvWorker | LocalEnvStepper
+        if in_process:
+            self.worker = LocalEnvStepper(create_env_fn(), template, oracle=oracle)
+        else:
+            self.worker = EnvWorker(
+                create_env_fn, template, oracle=oracle, start_method=start_method
+            )
         self._steps: Iterator | None = None
         self._frames = 0
         #: ``on_step``'s answer for the batch yielded last.

@@ -155,7 +155,37 @@ def _copy(shared: TensorDictBase) -> TensorDict:
     )
 
 
-class EnvWorker:
+class _Slots:
+    """Two tensordicts shaped like one step, written in turn, and handed over as new
+    tensordicts of their tensors (cheaper than ``exclude()``, which copies the structure
+    with checks)."""
+
+    def _make_slots(self, template: TensorDictBase, oracle: Oracle | None, shared: bool) -> None:
+        template = template.clone()
+        self.computes_oracle = oracle is not None
+        if oracle is not None:
+            template.set(EXPERT_ACTION_KEY, torch.zeros_like(template.get("action")))
+        self.slots = [template.zero_(), template.clone()]
+        if shared:
+            self.slots = [slot.share_memory_() for slot in self.slots]
+        self._slot = 0  # where the next step is written
+        self._entries = [
+            (dict(s.get("next").items()), dict(s.exclude("action", "next").items()))
+            for s in self.slots
+        ]
+
+    def _hand_over(self) -> tuple[TensorDictBase, TensorDictBase]:
+        next_entries, root_entries = self._entries[self._slot]
+        slot = self.slots[self._slot]
+        self._slot = 1 - self._slot
+        shape, device = slot.batch_size, slot.device
+        return (
+            TensorDict(dict(next_entries), batch_size=shape, device=device),
+            TensorDict(dict(root_entries), batch_size=shape, device=device),
+        )
+
+
+class EnvWorker(_Slots):
     """An env in a child process, stepped with :meth:`send_step` / :meth:`recv_step`.
 
     ``send_step`` hands the action over and returns at once; ``recv_step``
@@ -198,18 +228,7 @@ class EnvWorker:
         timeout: float = 120.0,
         start_method: str | None = None,
     ) -> None:
-        template = template.clone()
-        self.computes_oracle = oracle is not None
-        if oracle is not None:
-            template.set(EXPERT_ACTION_KEY, torch.zeros_like(template.get("action")))
-        self.slots = [template.zero_().share_memory_(), template.clone().share_memory_()]
-        self._slot = 0  # where the next step is written
-        # each slot's entries, gathered once: a step is handed over in new tensordicts of
-        # these tensors (cheaper than exclude(), which copies the structure with checks)
-        self._entries = [
-            (dict(s.get("next").items()), dict(s.exclude("action", "next").items()))
-            for s in self.slots
-        ]
+        self._make_slots(template, oracle, shared=True)
         self.start_method = start_method or worker_start_method()
         ctx = mp.get_context(self.start_method)
         self._conn, child = ctx.Pipe()
@@ -272,14 +291,7 @@ class EnvWorker:
         the tensordict the following step starts from (after a reset if it ended
         an episode); views of shared memory, valid until the step after next."""
         self._wait(None, "stepping")
-        next_entries, root_entries = self._entries[self._slot]
-        slot = self.slots[self._slot]
-        self._slot = 1 - self._slot
-        shape, device = slot.batch_size, slot.device
-        return (
-            TensorDict(dict(next_entries), batch_size=shape, device=device),
-            TensorDict(dict(root_entries), batch_size=shape, device=device),
-        )
+        return self._hand_over()
 
     def close(self) -> None:
         if self._closed:
@@ -308,6 +320,62 @@ class EnvWorker:
             self.close()
         except Exception:
             pass
+
+
+class LocalEnvStepper(_Slots):
+    """:class:`EnvWorker`'s interface with the env in this process, for one core.
+
+    The same step as the worker's (:func:`serve_command`: ``step_and_maybe_reset``, the
+    oracle's action for the state that follows) into the same two slots used in turn, so
+    :func:`overlapped_steps` makes the same steps and updates with either; here the step
+    runs in :meth:`recv_step`, after the step's updates, instead of beside them (the
+    updates do not read the env, nor the env the updates). What it saves against TorchRL's
+    ``Collector(frames_per_batch=1)`` is that collector's per-step work for a batch of one
+    step (stacking the step into its batch, the policy's tensordict call, the transform's
+    spec bookkeeping): ``benchmarks/bench_recipe.py`` times the recipe both ways
+    (``collector=torchrl``).
+
+    Args:
+        env: the env (without the teacher transform), stepped here; :meth:`close`
+            closes it.
+        template: the layout of one step, with ``"action"`` and ``"next"``.
+        oracle: a stateless oracle whose action for each state is written at
+            :data:`EXPERT_ACTION_KEY` of that state.
+    """
+
+    start_method = "in-process"
+
+    def __init__(
+        self, env: EnvBase, template: TensorDictBase, *, oracle: Oracle | None = None
+    ) -> None:
+        self.env, self._oracle = env, oracle
+        self._make_slots(template, oracle, shared=False)
+        self._views = [slot_views(s) for s in self.slots]
+        self._root: TensorDictBase | None = None
+
+    def reset(self) -> TensorDictBase:
+        """Resets the env; returns (a copy of) its first step."""
+        views = self._views[self._slot]
+        self._root = serve_command(self.env, None, views, self._oracle, reset=True)
+        return _copy(self.slots[self._slot].exclude("action", "next"))
+
+    def send_step(self, action: torch.Tensor) -> None:
+        """Keeps ``action`` for the step :meth:`recv_step` makes."""
+        self.slots[self._slot].get("action").copy_(action)
+
+    def recv_step(self) -> tuple[TensorDictBase, TensorDictBase]:
+        """Makes the step: ``(next, root)`` as :meth:`EnvWorker.recv_step` returns them,
+        valid until the step after next. Raises ``ValueError`` where the env refused the
+        step (e.g. a non-finite action), which was then not taken."""
+        views = self._views[self._slot]
+        try:
+            self._root = serve_command(self.env, self._root, views, self._oracle, reset=False)
+        except Exception as err:
+            raise ValueError(f"{type(err).__name__}: {err}") from err
+        return self._hand_over()
+
+    def close(self) -> None:
+        self.env.close()
 
 
 class _WorkerOracle(Oracle):

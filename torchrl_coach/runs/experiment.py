@@ -126,6 +126,7 @@ def config_problems(cfg: DictConfig, *, min_eval_interval: int = 1) -> list[str]
         if name in cfg:
             _checked(problems, settings.boolean, cfg[name], name)
     _checked(problems, settings.choice, cfg.get("batched_env", "vector"), "batched_env", BATCHED)
+    _checked(problems, settings.choice, cfg.get("collector", "lean"), "collector", COLLECTORS)
     teacher = cfg.teacher
     if teacher.kind == "simulated":
         _checked(problems, settings.alpha, teacher.alpha, "teacher.alpha")
@@ -297,6 +298,10 @@ def build_run(
     )
 
 
+#: ``collector=`` of the recipe: how a single run's steps are driven (see TrainingSteps)
+COLLECTORS = ("lean", "torchrl")
+
+
 def make_collector(run: Run, total_steps: int) -> Collector:
     """A TorchRL collector of one step per batch over the run's env and policy.
 
@@ -326,34 +331,45 @@ class TrainingSteps:
 
     Iterating yields ``(transition, info)`` per step: the step's tensordict
     (``s_t``, ``a_t``, and at ``"next"`` the feedback ``h_t`` and what the env
-    returned) and :meth:`CoachUpdater.step`'s answer. Two drivers make the same
-    steps and updates:
+    returned) and :meth:`CoachUpdater.step`'s answer. Three drivers make the same
+    steps and updates (``tests/test_overlapped_collector.py``):
 
-    * ``overlap=False``: a TorchRL collector of one step per batch
+    * ``collector="lean"`` (the default): :class:`~torchrl_coach.collectors.OverlappedCollector`
+      with ``in_process=True``, the run's env stepped in this process after each step's
+      updates. It yields the batches of TorchRL's ``Collector(frames_per_batch=1)`` without
+      that collector's per-step work for a batch of one step; runs whose policy acting is
+      not ``run.policy`` judged by ``run.teacher`` (HG-DAgger's) take TorchRL's collector;
+    * ``collector="torchrl"``: TorchRL's collector of one step per batch
       (:func:`make_collector`), the updater called on each batch;
-    * ``overlap=True``: :class:`~torchrl_coach.collectors.OverlappedCollector`, the
-      same one-step batches with the env stepping in a child process while the
-      updates of the same step run here; needs a second free core to be faster.
+    * ``overlap=True``: :class:`~torchrl_coach.collectors.OverlappedCollector`, the env
+      stepping in a child process while the updates of the same step run here; needs a
+      second free core to be faster.
     """
 
-    def __init__(self, run: Run, total_steps: int, *, overlap: bool = False) -> None:
+    def __init__(
+        self, run: Run, total_steps: int, *, overlap: bool = False, collector: str = "lean"
+    ) -> None:
+        settings.choice(collector, "collector", COLLECTORS)
         self.collector: BaseCollector
-        if overlap:
-            if run.env_factory is None:
-                raise ValueError("overlap=True needs run.env_factory to make the env in a worker.")
-            # a simulated teacher's oracle runs in the worker, beside the env it reads
+        if overlap and run.env_factory is None:
+            raise ValueError("overlap=True needs run.env_factory to make the env in a worker.")
+        lean = collector == "lean" and run.acting_policy is None
+        if overlap or lean:
+            # a simulated teacher's oracle runs beside the env it reads
             oracle = run.teacher.oracle if isinstance(run.teacher, SimulatedTeacher) else None
-            collector = OverlappedCollector(
-                run.env_factory,
+            base_env = run.env.base_env
+            collector_ = OverlappedCollector(
+                run.env_factory if overlap else lambda: base_env,
                 run.policy,
                 run.teacher,
                 total_frames=total_steps,
                 on_step=run.updater.step,
-                template=run.env.base_env.fake_tensordict(),
+                template=base_env.fake_tensordict(),
                 oracle=oracle,
+                in_process=not overlap,
             )
-            self.collector = collector
-            self._steps = ((data, collector.last_update) for data in collector)
+            self.collector = collector_
+            self._steps = ((data, collector_.last_update) for data in collector_)
         else:
             self.collector = make_collector(run, total_steps)
             self._steps = ((data, run.updater.step(data)) for data in self.collector)
