@@ -4,11 +4,12 @@ In one run, on the same task and seed, for the feedback-heavy first steps:
 
 1. the bare loop: Meta-World's own env stepped with its scripted policy, no
    TorchRL, no learning;
-2. the full BD-COACH training loop of ``recipes/train.py`` (collector, teacher
-   transform, corrections buffer, single and batch updates), and (2o) the same
-   with ``overlap=true``: the env steps in a child process while the updates
-   of the step run (``torchrl_coach/envs/env_worker.py``);
-3. the same with D-COACH, (3) and (3o);
+2. the full BD-COACH training loop of ``recipes/train.py`` (its collector, the
+   teacher, corrections buffer, single and batch updates), (2t) the same driven by
+   TorchRL's ``Collector`` (``collector=torchrl``), and (2o) the same with
+   ``overlap=true``: the env steps in a child process while the updates of the
+   step run (``torchrl_coach/envs/env_worker.py``);
+3. the same with D-COACH, (3), (3t) and (3o);
 4. for reference, Algorithm 4 written as a plain PyTorch loop with care and
    without TorchRL: Meta-World's env, the oracle teacher, the same networks and
    fused Adam, a preallocated tensor buffer. It does the same arithmetic as (2)
@@ -19,7 +20,7 @@ In one run, on the same task and seed, for the feedback-heavy first steps:
 The loops run in alternating chunks of steps, so that a machine shared
 with other work slows them alike; set-up (building the run, starting the env
 worker) is not timed. Prints steps/s of each, its time per step against (1),
-and how the time of (2), (2o), (3), (3o) splits between ``CoachUpdater.step``
+and how the time of each recipe loop splits between ``CoachUpdater.step``
 and the rest of the step (torchrl's ``timeit``).
 
     python benchmarks/bench_training_loop.py --steps 10000
@@ -128,13 +129,14 @@ def training_loop(
     seed: int,
     overlap: bool = False,
     oracle_action: str = "raw",
+    collector: str = "lean",
 ) -> Iterator[None]:
     """The recipe's loop (collector or overlapped, teacher, updater): one step per ``next``."""
     with initialize_config_dir(config_dir=CONFIGS, version_base="1.3"):
         overrides = [f"method={method}", f"env={task_cfg}", f"seed={seed}", "progress=false"]
         cfg = compose("train", overrides=[*overrides, f"teacher.oracle_action={oracle_action}"])
     run = build_run(cfg)
-    name = f"{method}{'_overlap' if overlap else ''}"
+    name = f"{method}{'_overlap' if overlap else ''}{'_torchrl' if collector != 'lean' else ''}"
     update = run.updater.step
 
     def timed_update(transition):
@@ -142,7 +144,7 @@ def training_loop(
             return update(transition)
 
     run.updater.step = timed_update
-    training = TrainingSteps(run, steps, overlap=overlap)
+    training = TrainingSteps(run, steps, overlap=overlap, collector=collector)
     for _ in training:
         yield
     training.shutdown()
@@ -155,8 +157,10 @@ def measure(loops: dict[str, Iterator[None]], steps: int, chunk: int) -> dict[st
     for loop in loops.values():  # set-up (configs, networks, env worker) is not timed
         next(loop)
     # Each loop draws its mini-batches from torch's global generator; one state per loop,
-    # swapped in for its turn, gives every loop the draws it would make if it ran alone,
-    # so that loops of the same method make the same updates.
+    # swapped in for its turn, gives every loop the draws it would make if it ran alone.
+    # Loops of one method still drift apart here (a few corrections in 5000 steps), where
+    # in fresh processes they make the same training bit for bit (tests/test_recipe.py):
+    # some state they share in one process, not found, so compare their times, not counts.
     rng = dict.fromkeys(loops, torch.get_rng_state())
     for _ in range((steps - 1) // chunk):
         for name, loop in loops.items():
@@ -201,6 +205,8 @@ def main() -> None:
         "bare": bare_loop(args.task, args.seed),
         "bd_coach": recipe("bd_coach"),
         "d_coach": recipe("d_coach"),
+        "bd_coach_torchrl": recipe("bd_coach", collector="torchrl"),
+        "d_coach_torchrl": recipe("d_coach", collector="torchrl"),
         "bd_coach_overlap": recipe("bd_coach", overlap=True),
         "d_coach_overlap": recipe("d_coach", overlap=True),
         "plain": plain_loop(args.task, args.seed, args.steps, args.oracle_action),
@@ -208,7 +214,8 @@ def main() -> None:
     timeit.erase()
     per_step = measure(loops, args.steps, args.chunk)
     mean_call = timeit.todict(percall=True)
-    for name in ("bd_coach", "d_coach", "bd_coach_overlap", "d_coach_overlap"):
+    recipes = ("bd_coach", "d_coach", "bd_coach_torchrl", "d_coach_torchrl")
+    for name in (*recipes, "bd_coach_overlap", "d_coach_overlap"):
         update = mean_call[f"{name}: updater.step"]
         print(
             f"  [{name}] updater.step {1e3 * update:.3f} ms/step, "
@@ -217,9 +224,11 @@ def main() -> None:
         )
     rows = [
         ("(1) bare Meta-World loop with oracle", "bare", ""),
-        ("(2) BD-COACH, collector loop", "bd_coach", "(target <= 5x)"),
-        ("(2o) BD-COACH, overlap=true", "bd_coach_overlap", "(target <= 5x)"),
-        ("(3) D-COACH, collector loop", "d_coach", ""),
+        ("(2) BD-COACH, the recipe's collector", "bd_coach", ""),
+        ("(2t) BD-COACH, collector=torchrl", "bd_coach_torchrl", ""),
+        ("(2o) BD-COACH, overlap=true", "bd_coach_overlap", ""),
+        ("(3) D-COACH, the recipe's collector", "d_coach", ""),
+        ("(3t) D-COACH, collector=torchrl", "d_coach_torchrl", ""),
         ("(3o) D-COACH, overlap=true", "d_coach_overlap", ""),
         ("(4) Algorithm 4, plain PyTorch loop", "plain", "(reference)"),
     ]
