@@ -1,4 +1,5 @@
-"""The env worker of overlap=true: same steps as the env itself, clear errors when it fails."""
+"""The env worker of overlap=true (and its in-process twin, the recipe's default): same steps
+as the env itself, clear errors when it fails."""
 
 import functools
 import os
@@ -10,7 +11,7 @@ import pytest
 import torch
 
 from torchrl_coach.envs import make_env
-from torchrl_coach.envs.env_worker import EnvWorker, worker_start_method
+from torchrl_coach.envs.env_worker import EnvWorker, LocalEnvStepper, worker_start_method
 
 FACTORY = functools.partial(make_env, "plate-slide", seed=3, observation="relative")
 
@@ -31,7 +32,14 @@ def spawned_worker():
         yield w
 
 
-@pytest.mark.parametrize("which", ["worker", "spawned_worker"])
+@pytest.fixture(scope="module")
+def local_stepper():
+    stepper = LocalEnvStepper(FACTORY(), FACTORY().fake_tensordict())
+    yield stepper
+    stepper.close()
+
+
+@pytest.mark.parametrize("which", ["worker", "spawned_worker", "local_stepper"])
 def test_worker_steps_like_the_env(which, request):
     worker = request.getfixturevalue(which)
     env = FACTORY()
@@ -52,7 +60,9 @@ def test_worker_steps_like_the_env(which, request):
     assert dones >= 1
 
 
-def test_a_refused_step_is_reported_and_the_worker_goes_on(worker):
+@pytest.mark.parametrize("which", ["worker", "local_stepper"])
+def test_a_refused_step_is_reported_and_the_worker_goes_on(which, request):
+    worker = request.getfixturevalue(which)
     worker.reset()
     worker.send_step(torch.tensor([0.0, float("nan"), 0.0, 0.0]))
     with pytest.raises(ValueError, match="not finite"):
@@ -78,9 +88,11 @@ def test_a_dead_worker_is_reported_not_waited_for():
     w.close()
 
 
-def test_a_steps_views_stay_valid_while_the_following_step_is_computed(worker):
+@pytest.mark.parametrize("which", ["worker", "local_stepper"])
+def test_a_steps_views_stay_valid_while_the_following_step_is_computed(which, request):
     # overlapped_steps reads s_{t+1} (the root recv_step returned) while the worker
     # computes step t + 1: that step must be written elsewhere.
+    worker = request.getfixturevalue(which)
     worker.reset()
     worker.send_step(torch.full((4,), 0.5))
     step_next, root = worker.recv_step()
