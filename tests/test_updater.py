@@ -181,8 +181,12 @@ def _run_updates(method, fast_path, human_model_feedback="continuous"):
 )
 @pytest.mark.parametrize(
     "fast_path",
-    [True, FastPath(networks=True, buffer=True, adam=True, gradients=False)],
-    ids=["closed-form gradients", "autograd"],
+    [
+        True,
+        FastPath(networks=True, buffer=True, adam=True, gradients=False),
+        FastPath(networks=True, buffer=False, adam=False, gradients=True),
+    ],
+    ids=["closed-form gradients", "autograd", "closed form, torch's Adam and buffer calls"],
 )
 def test_hot_path_equals_the_losses_buffer_sample_and_torch_adam_bit_for_bit(
     method, human_model_feedback, fast_path

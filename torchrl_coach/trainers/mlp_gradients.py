@@ -110,8 +110,8 @@ class _ClosedForm:
         diff = output - target
         # autograd's chain for 0.5 * diff.pow(2).mean() (per run where stacked): the
         # mean's backward spreads 0.5 / n, the square's multiplies by (2.0 * diff)
-        rows = diff[0].numel() if self.stacked else diff.numel()
-        grad = torch.full((), 0.5, dtype=diff.dtype).expand(diff.shape) / rows
+        count = diff[0].numel() if self.stacked else diff.numel()  # the mean's n
+        grad = torch.full((), 0.5, dtype=diff.dtype).expand(diff.shape) / count
         grad = grad * (2.0 * diff)
         for index in range(len(params) // 2 - 1, -1, -1):
             weight, x = params[2 * index], activations[index]

@@ -449,7 +449,7 @@ class CoachUpdater:
         self,
         name: str,
         grads: TanhMLPGradients,
-        adam: FusedAdamStep,
+        adam: FusedAdamStep | _OptimizerStep,
         inputs: torch.Tensor,
         target_of: Callable[[torch.Tensor], torch.Tensor],
     ) -> None:
