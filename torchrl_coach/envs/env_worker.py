@@ -329,11 +329,10 @@ class LocalEnvStepper(_Slots):
     oracle's action for the state that follows) into the same two slots used in turn, so
     :func:`overlapped_steps` makes the same steps and updates with either; here the step
     runs in :meth:`recv_step`, after the step's updates, instead of beside them (the
-    updates do not read the env, nor the env the updates). What it saves against TorchRL's
-    ``Collector(frames_per_batch=1)`` is that collector's per-step work for a batch of one
-    step (stacking the step into its batch, the policy's tensordict call, the transform's
-    spec bookkeeping): ``benchmarks/bench_recipe.py`` times the recipe both ways
-    (``collector=torchrl``).
+    updates do not read the env, nor the env the updates). Against TorchRL's
+    ``Collector(frames_per_batch=1)`` it saves that collector's per-step work for a batch of
+    one step, 0.10-0.31 ms of a step (``benchmarks/bench_training_loop.py``, which times
+    both; ``collector=torchrl`` runs the recipe on TorchRL's).
 
     Args:
         env: the env (without the teacher transform), stepped here; :meth:`close`

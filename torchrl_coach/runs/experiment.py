@@ -332,7 +332,7 @@ class TrainingSteps:
     Iterating yields ``(transition, info)`` per step: the step's tensordict
     (``s_t``, ``a_t``, and at ``"next"`` the feedback ``h_t`` and what the env
     returned) and :meth:`CoachUpdater.step`'s answer. Three drivers make the same
-    steps and updates (``tests/test_overlapped_collector.py``):
+    steps and updates (``tests/test_overlapped_collector.py``, ``tests/test_recipe.py``):
 
     * ``collector="lean"`` (the default): :class:`~torchrl_coach.collectors.OverlappedCollector`
       with ``in_process=True``, the run's env stepped in this process after each step's
@@ -358,7 +358,7 @@ class TrainingSteps:
             # a simulated teacher's oracle runs beside the env it reads
             oracle = run.teacher.oracle if isinstance(run.teacher, SimulatedTeacher) else None
             base_env = run.env.base_env
-            collector_ = OverlappedCollector(
+            one_step = OverlappedCollector(
                 run.env_factory if overlap else lambda: base_env,
                 run.policy,
                 run.teacher,
@@ -368,8 +368,8 @@ class TrainingSteps:
                 oracle=oracle,
                 in_process=not overlap,
             )
-            self.collector = collector_
-            self._steps = ((data, collector_.last_update) for data in collector_)
+            self.collector = one_step
+            self._steps = ((data, one_step.last_update) for data in one_step)
         else:
             self.collector = make_collector(run, total_steps)
             self._steps = ((data, run.updater.step(data)) for data in self.collector)

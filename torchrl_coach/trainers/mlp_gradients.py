@@ -6,9 +6,10 @@ with ``net`` a TorchRL ``MLP`` of ``Linear`` layers and ``Tanh`` activations, th
 one included (:func:`~torchrl_coach.modules.models.make_policy`,
 :func:`~torchrl_coach.modules.models.make_human_model`). At the thesis' sizes (one
 correction, or mini-batches of 20) autograd's bookkeeping (recording the graph, the
-engine's per-node calls, a fresh gradient tensor per weight per update) costs about as
-much as the arithmetic of the small layers. This module computes the same gradient in
-closed form:
+engine's per-node calls, a fresh gradient tensor per weight per update) is a fifth of an
+update's time: one run's updates take 1.24x as long with it
+(``benchmarks/bench_closed_form.py``). This module computes the same gradient in closed
+form:
 
 * forward: ``z_l = x_{l-1} W_l^T + b_l``, ``x_l = tanh(z_l)``, the activations kept;
 * backward: ``g = (0.5 / n) * (2 (y - target))``, then per layer from the last

@@ -16,19 +16,19 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey, unravel_key
+from torch import nn
 from torchrl.data import RandomSampler, TensorDictReplayBuffer, TensorSpec
 
 from torchrl_coach import settings
 from torchrl_coach.modules.models import plain_network
+from torchrl_coach.objectives.common import half_squared_error
 from torchrl_coach.objectives.corrective import (
     HUMAN_MODEL_FEEDBACK,
     CorrectivePolicyLoss,
-    corrective_policy_loss,
     corrective_target,
     human_model_target,
-    policy_loss_from_human_model,
 )
-from torchrl_coach.objectives.human_model import HumanModelLoss, human_model_loss
+from torchrl_coach.objectives.human_model import HumanModelLoss
 from torchrl_coach.trainers.adam_step import FusedAdamStep
 from torchrl_coach.trainers.mlp_gradients import TanhMLPGradients
 from torchrl_coach.trainers.schedule import METHODS, Method, StepPlan, check_method, plan_step
@@ -362,6 +362,8 @@ class CoachUpdater:
         gradients = self._policy_grads is not None and (
             self.human_model is None or self._human_model_grads is not None
         )
+        if not gradients:  # both networks in closed form, or neither
+            self._policy_grads = self._human_model_grads = None
         self._fast_path = FastPath(
             networks=networks,
             buffer=wanted.buffer and plain_buffer,
@@ -445,18 +447,26 @@ class CoachUpdater:
         adam.step()
         self._record_loss(name, loss.detach())
 
-    def _closed_form_step(
+    def _fit(
         self,
         name: str,
-        grads: TanhMLPGradients,
+        network: nn.Module,
+        closed_form: TanhMLPGradients | None,
         adam: FusedAdamStep | _OptimizerStep,
         inputs: torch.Tensor,
         target_of: Callable[[torch.Tensor], torch.Tensor],
     ) -> None:
-        """:meth:`_optimize` of the loss ``0.5 * mean((net(inputs) - target)^2)``, with
-        ``target = target_of(net(inputs))`` and the gradient in closed form."""
-        activations = grads.forward(inputs)
-        loss = grads.half_squared_error_backward(activations, target_of(activations[-1]))
+        """:meth:`_optimize` of ``0.5 * mean((y - target)^2)``, ``y = network(inputs)`` and
+        ``target = target_of(y)`` (not differentiated): every update on the fast path's
+        networks. The gradient in closed form where ``closed_form`` is given, else by
+        autograd (the losses' functions compute the same: a target, then this error)."""
+        if closed_form is None:
+            predicted = network(inputs)
+            loss = half_squared_error(predicted, target_of(predicted.detach()))
+            self._optimize(name, loss, adam)
+            return
+        activations = closed_form.forward(inputs)
+        loss = closed_form.half_squared_error_backward(activations, target_of(activations[-1]))
         adam.step()  # the gradients were overwritten: nothing to zero
         self._record_loss(name, loss)
 
@@ -468,25 +478,18 @@ class CoachUpdater:
             self._loss_sums[name] = loss.clone()
             self._loss_counts[name] = 1
 
-    def _corrective_loss(self, entries: TensorDictBase, one: bool = False) -> torch.Tensor:
-        """The policy's loss onto ``clip(a + e h)`` of a batch of ``entries``, or of one
-        entry taken as a batch of one (``one=True``)."""
-        if not self._fast_path.networks:
-            return self.policy_loss(entries.unsqueeze(0) if one else entries)["loss_policy"]
-        tensors = (entries.get(k) for k in self._entry_keys)
-        obs, action, h = (t.unsqueeze(0) for t in tensors) if one else tensors
-        return corrective_policy_loss(self._policy_net(obs), action, h, *self._bounds)
-
     def _corrective_step(self, name: str, entries: TensorDictBase, one: bool = False) -> None:
         """One Adam step of the policy onto ``clip(a + e h)`` of ``entries`` (one entry taken
         as a batch of one with ``one=True``)."""
-        if not self._fast_path.gradients:
-            self._optimize(name, self._corrective_loss(entries, one), self._policy_step)
+        if not self._fast_path.networks:
+            loss = self.policy_loss(entries.unsqueeze(0) if one else entries)["loss_policy"]
+            self._optimize(name, loss, self._policy_step)
             return
         tensors = (entries.get(k) for k in self._entry_keys)
         obs, action, h = (t.unsqueeze(0) for t in tensors) if one else tensors
         target = corrective_target(action, h, *self._bounds)
-        self._closed_form_step(name, self._policy_grads, self._policy_step, obs, lambda _: target)
+        policy = (self._policy_net, self._policy_grads, self._policy_step)
+        self._fit(name, *policy, obs, lambda _: target)
 
     def _single_update(self, correction: TensorDictBase) -> None:
         self._corrective_step("loss_single_update", correction, one=True)
@@ -513,57 +516,38 @@ class CoachUpdater:
             self._corrective_step("loss_batch_update", batch)
             self.counts["policy_batch"] += 1
             return
-        if self._fast_path.gradients:
-            self._closed_form_batch_update(batch)
-            return
         if self._fast_path.networks:
-            obs, action, h = (batch.get(k) for k in self._entry_keys)
-            loss = human_model_loss(self._human_model_net(obs, action), h)
+            self._network_batch_update(batch)
         else:
             loss = self.human_model_loss(batch)["loss_human_model"]
-        self._optimize("loss_human_model", loss, self._human_model_step)
-        self.counts["human_model"] += 1
-        # The same replayed states, labelled by the freshly updated human model.
-        if self._fast_path.networks:
-            loss = policy_loss_from_human_model(
-                self._policy_net(obs),
-                lambda action: self._human_model_net(obs, action),
-                *self._bounds,
-                rounded=self._rounded,
-            )
-        else:  # the states only: the stored a and h are not read
+            self._optimize("loss_human_model", loss, self._human_model_step)
+            # the same replayed states, labelled by the updated human model: the states only
             loss = self.policy_batch_loss(batch.select(self.observation_key))["loss_policy"]
-        self._optimize("loss_batch_update", loss, self._policy_step)
+            self._optimize("loss_batch_update", loss, self._policy_step)
+        self.counts["human_model"] += 1
         self.counts["policy_batch"] += 1
 
-    def _closed_form_batch_update(self, batch: TensorDictBase) -> None:
-        """BD-COACH's batch update (Algorithm 4, lines 14-17) with closed-form gradients:
+    def _network_batch_update(self, batch: TensorDictBase) -> None:
+        """BD-COACH's batch update (Algorithm 4, lines 14-17) on the networks themselves:
         the human model on the mini-batch, then the policy on its states, labelled
         ``clip(pi(s) + e H(s, pi(s)))`` by the updated human model."""
         obs, action, h = (batch.get(k) for k in self._entry_keys)
-        human_model = self._human_model_grads
+        grads = self._human_model_grads
+        human_model = self._human_model_net if grads is None else (lambda x: grads.forward(x)[-1])
         # torchrl's MLP concatenates its inputs (state, action) along the last dim
-        self._closed_form_step(
-            "loss_human_model",
-            human_model,
-            self._human_model_step,
-            torch.cat([obs, action], -1),
-            lambda _: h,
-        )
-        self.counts["human_model"] += 1
+        hm = (self._human_model_net, grads, self._human_model_step)
+        self._fit("loss_human_model", *hm, torch.cat([obs, action], -1), lambda _: h)
 
         def labels(predicted: torch.Tensor) -> torch.Tensor:
             return human_model_target(
                 predicted,
-                lambda action: human_model.forward(torch.cat([obs, action], -1))[-1],
+                lambda a: human_model(torch.cat([obs, a], -1)),
                 *self._bounds,
                 rounded=self._rounded,
             )
 
-        self._closed_form_step(
-            "loss_batch_update", self._policy_grads, self._policy_step, obs, labels
-        )
-        self.counts["policy_batch"] += 1
+        policy = (self._policy_net, self._policy_grads, self._policy_step)
+        self._fit("loss_batch_update", *policy, obs, labels)
 
     # --- reporting and checkpoints -------------------------------------------------------
     def pop_losses(self) -> dict[str, float]:

@@ -436,12 +436,11 @@ class VectorizedCoachUpdater(StackedUpdates):
         # (policy_loss_from_human_model's target).
         net = self.human_model_net
         params = net.params if dense else [p.index_select(0, runs) for p in net.params]
-        labels = partial(
-            human_model_target,
-            human_model=partial(net, params, obs),
-            rounded=self._rounded,
-            **dict(zip(("error_magnitude", "low", "high"), self._bounds)),
-        )
+        human_model = partial(net, params, obs)
+
+        def labels(predicted: torch.Tensor) -> torch.Tensor:
+            return human_model_target(predicted, human_model, *self._bounds, rounded=self._rounded)
+
         with timeit("vec/policy_batch_update"):
             self._step_networks("loss_batch_update", runs, [obs], labels, dense)
         self.counts["policy_batch"][runs] += 1
