@@ -8,8 +8,12 @@ Each repetition runs, one after the other, as fresh processes (imports included)
   policy (``bench_training_loop.bare_loop``), no TorchRL, no learning;
 * ``recipe``: ``python recipes/train.py total_steps=<steps>`` with the default
   config (BD-COACH, plate-slide, the thesis' teacher, an evaluation of 5
-  episodes every 2500 steps, checkpoints), its CSV logs in a temporary folder;
-* ``recipe, overlap``: the same with ``overlap=true``;
+  episodes every 2500 steps, checkpoints, ``overlap=auto`` and ``eval_worker=auto``:
+  the env and the evaluations in processes of their own where this one may use 2
+  cores), its CSV logs in a temporary folder;
+* ``eval_worker=false``: the same with the evaluations in the training's process;
+* ``one process``: ``overlap=false eval_worker=false``, env and evaluations in the
+  training's process;
 * with ``--torchrl-collector``, also ``recipe, torchrl collector``: the same with
   ``collector=torchrl`` (TorchRL's ``Collector`` drives the steps instead of the loop's
   own in-process stepping, the same training);
@@ -18,10 +22,11 @@ Each repetition runs, one after the other, as fresh processes (imports included)
 Prints each process' seconds, its ratio to the bare process of the same
 repetition, and the median and range over the repetitions.
 
-With ``--breakdown``, each repetition also runs the ``overlap=true`` recipe once more
+With ``--breakdown``, each repetition also runs the default recipe once more
 through a wrapper that times its parts: importing torch, TorchRL and the library
 (``torchrl_coach.runs.experiment``; Hydra's imports fall in the rest), the
-env worker's start (``TrainingSteps``), the evaluations, and the loop's own
+env worker's start (``TrainingSteps``), the evaluations made in the process
+(``evaluate``) or waited for (``EvaluationWorker.result``), and the loop's own
 ``overlap/*`` sections (act, teacher, updates, waiting for the env), so that what is left
 of the process is the rest of the loop and the set-up.
 """
@@ -53,13 +58,18 @@ BREAKDOWN = """
 import runpy, sys, time
 start = time.perf_counter()
 import torchrl_coach.runs.experiment as experiment
+import torchrl_coach.runs.evaluations as evaluations
 from torchrl._utils import timeit
 imports = time.perf_counter() - start
-for name in ("TrainingSteps", "evaluate"):
-    def timed(*args, _f=getattr(experiment, name), _name=name, **kwargs):
+for owner, name in (
+    (experiment, "TrainingSteps"),
+    (evaluations, "evaluate"),
+    (evaluations.EvaluationWorker, "result"),
+):
+    def timed(*args, _f=getattr(owner, name), _name=name, **kwargs):
         with timeit("recipe/" + _name):
             return _f(*args, **kwargs)
-    setattr(experiment, name, timed)
+    setattr(owner, name, timed)
 sys.argv = ["recipes/train.py", *{args!r}]
 try:
     runpy.run_path("recipes/train.py", run_name="__main__")
@@ -103,12 +113,17 @@ def main() -> None:
     here = str(Path(__file__).resolve().parent)
     bare = [sys.executable, "-c", BARE.format(here=here, steps=args.steps)]
     print(
-        f"steps: {args.steps} | method: {args.method} | cores: {os.cpu_count()} | "
+        f"steps: {args.steps} | method: {args.method} | cores: {os.cpu_count()} "
+        f"(this process may use {len(os.sched_getaffinity(0))}) | "
         f"load avg: {' '.join(f'{x:.1f}' for x in os.getloadavg())}",
         flush=True,
     )
     parts: dict[str, list[float]] = {}
-    variants = {"recipe": [], "recipe, overlap": ["overlap=true"]}
+    variants = {
+        "recipe": [],
+        "eval_worker=false": ["eval_worker=false"],
+        "one process": ["overlap=false", "eval_worker=false"],
+    }
     if args.torchrl_collector:
         variants["recipe, torchrl collector"] = ["collector=torchrl"]
     ratios: dict[str, list[float]] = {k: [] for k in variants}
@@ -129,13 +144,11 @@ def main() -> None:
                 for i, (name, extra) in enumerate(variants.items())
             }
             if args.breakdown:
-                timed_parts = breakdown(
-                    [*recipe[2:-1], "overlap=true", f"hydra.run.dir={tmp}/breakdown"], env
-                )
+                timed_parts = breakdown([*recipe[2:-1], f"hydra.run.dir={tmp}/breakdown"], env)
                 for key, value in timed_parts.items():
                     parts.setdefault(key, []).append(value)
                 print(
-                    f"rep {rep + 1} breakdown (overlap=true), s: "
+                    f"rep {rep + 1} breakdown (the default recipe), s: "
                     + "  ".join(f"{k} {v:.1f}" for k, v in timed_parts.items()),
                     flush=True,
                 )
@@ -159,7 +172,7 @@ def main() -> None:
             line += f"   {statistics.median(r):.2f}x [{min(r):.2f}-{max(r):.2f}]"
         print(line)
     if parts:
-        print("\noverlap=true, where the process' seconds went, median [min-max]:")
+        print("\nthe default recipe, where the process' seconds went, median [min-max]:")
         for key, values in parts.items():
             print(
                 f"  {key:26s} {statistics.median(values):6.1f} [{min(values):.1f}-{max(values):.1f}]"

@@ -22,7 +22,7 @@ from torchrl._utils import timeit
 from tqdm import tqdm
 
 from torchrl_coach.runs.checkpoint import save_checkpoint
-from torchrl_coach.runs.experiment import evaluate_stacked
+from torchrl_coach.runs.experiment import evaluate_stacked, resolve_overlap
 from torchrl_coach.runs.interrupt import StopRequest
 from torchrl_coach.runs.many_seeds import (
     VECTORIZED_CHECKPOINT,
@@ -94,7 +94,7 @@ def train_many_seeds(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     pbar = tqdm(
         total=total, initial=done_steps, disable=not cfg.progress, unit="step", desc=f"{n} seeds"
     )
-    steps = VectorizedSteps(run, total - done_steps, overlap=bool(cfg.get("overlap", False)))
+    steps = VectorizedSteps(run, total - done_steps, overlap=resolve_overlap(cfg))
     stop = StopRequest()  # Ctrl-C, SIGTERM: end this step, save the run there, exit
     try:
         for step, (data, info) in enumerate(steps, start=done_steps + 1):

@@ -24,11 +24,17 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
 from torchrl_coach.runs.cli import report_errors
+from torchrl_coach.runs.evaluations import Evaluations, EvaluationWorker
 from torchrl_coach.runs.experiment import (
+    CHECKPOINT_NAME,
+    EVAL_SEED_OFFSET,
     TrainingSteps,
+    base_env_factory,
     build_run,
-    evaluate,
+    resolve_eval_worker,
+    resolve_overlap,
     restore_run_state,
+    run_state_bytes,
     save_models,
     save_run_state,
     validate_config,
@@ -40,7 +46,6 @@ from torchrl_coach.runs.tracking import (
     episode_metrics,
     eval_metrics,
     finish,
-    log_metrics,
     make_loggers,
 )
 from torchrl_coach.runs.video import check_video_config, make_eval_video
@@ -112,15 +117,30 @@ def main(cfg: DictConfig) -> dict:
     # A collector of one step per batch (the env stepped here, or with collector=torchrl by
     # TorchRL's Collector), or (overlap=true) the env stepping in a second process while this
     # one makes the updates; the steps and updates are the same.
+    overlap = resolve_overlap(cfg)  # overlap=auto: true with a second core, where allowed
+    log.info("the env steps in %s", "a second process (overlap)" if overlap else "this process")
     steps = TrainingSteps(
         run,
         int(cfg.total_steps) - counters["step"],
-        overlap=cfg.overlap,
+        overlap=overlap,
         collector=cfg.get("collector", "lean"),
+    )
+    # The evaluations (eval_worker=auto: in a child process where a second core is free,
+    # the same results), their rows and checkpoints logged and written in step order
+    worker = None
+    if resolve_eval_worker(cfg):
+        eval_env = base_env_factory(cfg, int(cfg.seed) + EVAL_SEED_OFFSET)  # run.eval_env's
+        worker = EvaluationWorker(eval_env, run.policy, int(cfg.eval_episodes))
+    evaluations = Evaluations(
+        loggers,
+        run.policy,
+        run.eval_env,
+        int(cfg.eval_episodes),
+        worker=worker,
+        checkpoint_path=run_dir / CHECKPOINT_NAME,
     )
     episode_steps, episode_corrections = 0, 0
     interval_steps, interval_corrections = 0, 0
-    last_eval: dict = {"success_rate": float("nan")}
     start = time.perf_counter()
     pbar = tqdm(
         total=int(cfg.total_steps), initial=counters["step"], disable=not cfg.progress, unit="step"
@@ -137,18 +157,17 @@ def main(cfg: DictConfig) -> dict:
                 episode += 1
                 success = bool(data["next", "success"].any())
                 metrics = episode_metrics(episode, episode_steps, episode_corrections, success)
-                log_metrics(loggers, metrics, step)
+                evaluations.log(metrics, step)
                 episode_steps, episode_corrections = 0, 0
 
             if step % int(cfg.eval_interval) == 0 or step == int(cfg.total_steps):
-                last_eval = evaluate(run.policy, run.eval_env, int(cfg.eval_episodes))
                 teacher = noise_metrics(run.teacher)
                 if hasattr(run.teacher, "probability"):  # P_h of a simulated teacher, noisy or not
                     teacher = {"feedback_probability": run.teacher.probability(), **teacher}
-                metrics = eval_metrics(
+                row = eval_metrics(  # the row's columns of this step; the results come later
                     step,
                     episode,
-                    last_eval,
+                    {},
                     feedback_rate=100.0 * interval_corrections / interval_steps,
                     corrections=run.updater.counts["corrections"],
                     buffer_size=len(run.buffer) if run.buffer is not None else 0,
@@ -156,15 +175,16 @@ def main(cfg: DictConfig) -> dict:
                     losses=run.updater.pop_losses(),
                     teacher=teacher,
                 )
-                log_metrics(loggers, metrics, step)
+                counters = {"step": step, "episode": episode}
+                state = run_state_bytes(run, counters) if cfg.checkpoint else None
+                evaluations.evaluate(step, row, state)  # the checkpoint after the row
                 if video is not None:
                     video.maybe_record(run.policy, step)
                 interval_steps, interval_corrections = 0, 0
-                if cfg.checkpoint:
-                    save_run_state(run, run_dir, {"step": step, "episode": episode})
+            evaluations.poll()
             pbar.update(1)
             if step % 50 == 0 or step == int(cfg.total_steps):
-                success = last_eval["success_rate"]
+                success = evaluations.last["success_rate"]
                 pbar.set_postfix(
                     success="-" if success != success else f"{success:.0%}",  # nan: no eval yet
                     feedback=f"{run.teacher.feedback_rate:.0%}",
@@ -172,6 +192,7 @@ def main(cfg: DictConfig) -> dict:
                     refresh=False,
                 )
             if stop.requested:
+                evaluations.finish()  # their rows and checkpoints first
                 if cfg.checkpoint:
                     save_run_state(run, run_dir, {"step": step, "episode": episode})
                 break
@@ -179,13 +200,14 @@ def main(cfg: DictConfig) -> dict:
         stop.restore()
         pbar.close()
         steps.shutdown()
+        evaluations.close()
         if video is not None:
             video.close()
         save_models(run, run_dir)
         finish(loggers)
     if stop.requested:
         stop.exit(run_dir, step, saved=bool(cfg.checkpoint))
-    return last_eval
+    return evaluations.last
 
 
 if __name__ == "__main__":

@@ -11,6 +11,7 @@ import pytest
 import torch
 
 from torchrl_coach.envs import make_env
+from torchrl_coach.runs.checkpoint import load_checkpoint
 from torchrl_coach.runs.cli import INPUT_ERROR
 from torchrl_coach.runs.experiment import evaluate, load_policy
 from torchrl_coach.runs.tracking import read_scalars
@@ -166,6 +167,37 @@ def test_each_train_setting_is_checked(override, message):
         check_video_config(cfg)
 
 
+AUTO_OVERLAP = [  # overrides, overlap=auto's answer on 2 cores
+    ("", True),
+    ("method=d_coach num_seeds=4", True),
+    ("num_seeds=4 batched_env=serial", True),
+    ("num_seeds=4 batched_env=parallel", False),  # the envs are in processes of their own
+    ("collector=torchrl", False),  # TorchRL's Collector, asked for by name
+    ("method=hg_dagger", False),
+    ("method=dagger", False),
+    ("env=kuka_push_box teacher=person", False),
+    ("env=kuka_push_box", True),
+    ("overlap=false", False),
+]
+
+
+@pytest.mark.parametrize("override, expected", AUTO_OVERLAP)
+def test_overlap_auto_overlaps_where_a_second_core_and_the_run_allow(
+    monkeypatch, override, expected
+):
+    from hydra import compose, initialize_config_dir
+
+    from torchrl_coach.runs import experiment
+
+    with initialize_config_dir(str(ROOT / "configs"), version_base="1.3"):
+        cfg = compose("train", overrides=override.split())
+    assert experiment.config_problems(cfg) == []
+    monkeypatch.setattr(experiment, "available_cores", lambda: 2)
+    assert experiment.resolve_overlap(cfg) is expected
+    monkeypatch.setattr(experiment, "available_cores", lambda: 1)  # e.g. a 1-CPU SLURM task
+    assert experiment.resolve_overlap(cfg) is (override == "overlap=true")
+
+
 def test_evaluate_on_a_folder_without_models(tmp_path):
     (tmp_path / "config.yaml").write_text("seed: 0\n")
     cmd = [sys.executable, str(ROOT / "recipes" / "evaluate.py"), str(tmp_path)]
@@ -176,21 +208,47 @@ def test_evaluate_on_a_folder_without_models(tmp_path):
     assert proc.returncode == INPUT_ERROR and "no config.yaml there" in proc.stderr
 
 
-@pytest.mark.parametrize("driver", ["overlap=true", "collector=lean"])
+def same(a, b) -> bool:
+    """Equal nested dicts and lists of tensors and plain values."""
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)):
+        return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b))
+    if torch.is_tensor(a):
+        return torch.is_tensor(b) and torch.equal(a, b)
+    return a == b
+
+
+@pytest.mark.parametrize(
+    "driver", ["overlap=true eval_worker=false", "collector=lean overlap=false eval_worker=true"]
+)
 def test_overlapped_steps_train_exactly_as_the_collector(tmp_path, driver):
     # The env stepping in a second process while the updates run, or stepped by the loop
-    # itself instead of TorchRL's Collector, must change nothing but the wall time: same
-    # feedback, corrections, losses, success and final networks.
-    runs = {}
-    for overlap, setting in (("false", "collector=torchrl"), ("true", driver)):
+    # itself instead of TorchRL's Collector, and the evaluations made in a child process,
+    # must change nothing but the wall time: same feedback, corrections, losses, success,
+    # final networks and checkpoint.
+    runs, states = {}, {}
+    for overlap, setting in (("false", "collector=torchrl eval_worker=false"), ("true", driver)):
         run_dir = tmp_path / overlap
         short = ("total_steps=300", "eval_interval=150", "eval_episodes=2")
-        train(run_dir, setting, *short, "env.max_episode_steps=100")
+        train(run_dir, *setting.split(), *short, "env.max_episode_steps=100")
         evals = read_scalars(run_dir, prefix="eval/")
         episodes = read_scalars(run_dir, prefix="episode/")
         models = torch.load(run_dir / "models.pt", weights_only=True)
+        checkpoint, _ = load_checkpoint(run_dir / "checkpoint.pt")
         runs[overlap] = evals, episodes, models
+        states[overlap] = checkpoint
     (evals_c, episodes_c, models_c), (evals_o, episodes_o, models_o) = runs["false"], runs["true"]
+    assert (
+        states["false"]["counters"]
+        == states["true"]["counters"]
+        == {
+            "step": 300,
+            "episode": len(episodes_c),
+        }
+    )
+    # the teacher's step count and random stream, where they were
+    assert same(states["false"]["teacher"], states["true"]["teacher"])
     assert list(evals_c) == [150, 300] and list(episodes_c) == list(episodes_o)
     assert len(episodes_c) >= 2  # episodes ended, so resets went through the worker
     for step in evals_c:

@@ -53,6 +53,13 @@ def boolean(value: Any, name: str) -> bool:
     return value
 
 
+def boolean_or_auto(value: Any, name: str) -> bool | str:
+    """``true``, ``false`` or ``"auto"`` (the software decides, see where it is read)."""
+    if value != "auto" and not isinstance(value, bool):
+        raise _fail(name, value, "must be true, false or auto.")
+    return value
+
+
 def choice(value: Any, name: str, choices: Sequence[str]) -> str:
     if value not in choices:
         raise _fail(name, value, f"choose one of {list(choices)}.")

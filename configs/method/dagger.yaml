@@ -3,7 +3,7 @@
 # pi_i = beta_i pi* + (1 - beta_i) pi_hat_i (a per-step choice), the task's oracle labelling
 # every visited state, the labels aggregated into D, pi_hat_{i+1} regressed on D with the
 # policy network, Adam (policy_lr) and batch_size of the COACH methods; the best pi_hat_i on
-# validation is returned (models.pt). Needs num_seeds=1, overlap=false, no resume.
+# validation is returned (models.pt). Needs num_seeds=1, overlap=false or auto, no resume.
 # The teacher.* settings (alpha, tau, epsilon) are not used: the expert labels every state.
 method:
   name: dagger

@@ -79,6 +79,22 @@ def worker_start_method() -> str:
     return "fork"
 
 
+def stop_child(process, conn, command: bytes, *, answered: bool) -> None:
+    """Asks a child process to end with ``command`` (and waits for its answer where it
+    sends one), then joins it; terminates it if it is still running 10 s later."""
+    try:
+        if process.is_alive():
+            conn.send_bytes(command)
+            if answered and conn.poll(10.0):
+                conn.recv_bytes()
+    except (BrokenPipeError, EOFError, OSError):
+        pass
+    process.join(timeout=10.0)
+    if process.is_alive():
+        process.terminate()
+    conn.close()
+
+
 def slot_views(slot: TensorDictBase) -> tuple[torch.Tensor, TensorDictBase, TensorDictBase]:
     """A slot's action, its ``"next"`` and the rest: views, so writes land in the slot."""
     return slot.get("action"), slot.get("next"), slot.exclude("action", "next")
@@ -297,17 +313,7 @@ class EnvWorker(_Slots):
         if self._closed:
             return
         self._closed = True
-        try:
-            if self.process.is_alive():
-                self._conn.send_bytes(_CLOSE)
-                if self._conn.poll(10.0):
-                    self._conn.recv_bytes()
-        except (BrokenPipeError, EOFError, OSError):
-            pass
-        self.process.join(timeout=10.0)
-        if self.process.is_alive():
-            self.process.terminate()
-        self._conn.close()
+        stop_child(self.process, self._conn, _CLOSE, answered=True)
 
     def __enter__(self) -> EnvWorker:
         return self

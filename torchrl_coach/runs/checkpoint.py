@@ -48,12 +48,24 @@ def save_checkpoint(path: str | Path, payload: Mapping[str, Any], meta: Mapping[
     process killed at any moment leaves either the previous checkpoint or the
     new one, never a truncated file.
     """
+    return write_atomically(path, checkpoint_bytes(payload, meta))
+
+
+def checkpoint_bytes(payload: Mapping[str, Any], meta: Mapping[str, Any]) -> bytes:
+    """What :func:`save_checkpoint` writes, made now (a snapshot) to be written later."""
+    buffer = io.BytesIO()
+    torch.save({"format": FORMAT, "meta": dict(meta), "payload": dict(payload)}, buffer)
+    return buffer.getvalue()
+
+
+def write_atomically(path: str | Path, data: bytes) -> Path:
+    """``data`` into ``path`` through a file beside it renamed over it (see above)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
-            torch.save({"format": FORMAT, "meta": dict(meta), "payload": dict(payload)}, f)
+            f.write(data)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)

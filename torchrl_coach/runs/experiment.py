@@ -9,6 +9,7 @@ and saving or restoring a run.
 from __future__ import annotations
 
 import logging
+import os
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from functools import partial
@@ -34,7 +35,12 @@ from torchrl_coach.envs.transforms.teacher import TeacherTransform
 from torchrl_coach.modules.models import make_human_model, make_policy
 from torchrl_coach.modules.stacked import StackedPolicy
 from torchrl_coach.objectives.corrective import HUMAN_MODEL_FEEDBACK
-from torchrl_coach.runs.checkpoint import load_checkpoint, save_checkpoint
+from torchrl_coach.runs.checkpoint import (
+    checkpoint_bytes,
+    load_checkpoint,
+    save_checkpoint,
+    write_atomically,
+)
 from torchrl_coach.runs.tracking import logger_problems
 from torchrl_coach.teachers.noise import noise_problems, with_noise
 from torchrl_coach.teachers.simulated import SimulatedTeacher, Teacher
@@ -122,7 +128,9 @@ def config_problems(cfg: DictConfig, *, min_eval_interval: int = 1) -> list[str]
     _checked(problems, settings.integer, cfg.eval_interval, "eval_interval", min_eval_interval)
     if "max_episode_steps" in cfg.env:
         _checked(problems, settings.integer, cfg.env.max_episode_steps, "env.max_episode_steps")
-    for name in ("overlap", "progress", "checkpoint", "realtime"):
+    for name in ("overlap", "eval_worker"):
+        _checked(problems, settings.boolean_or_auto, cfg.get(name, False), name)
+    for name in ("progress", "checkpoint", "realtime"):
         if name in cfg:
             _checked(problems, settings.boolean, cfg[name], name)
     _checked(problems, settings.choice, cfg.get("batched_env", "vector"), "batched_env", BATCHED)
@@ -158,6 +166,40 @@ def config_problems(cfg: DictConfig, *, min_eval_interval: int = 1) -> list[str]
     if cfg.resume is not None and not (Path(str(cfg.resume)) / CHECKPOINT_NAME).is_file():
         problems.append(f"resume={cfg.resume}: no {CHECKPOINT_NAME} in that folder.")
     return problems
+
+
+def available_cores() -> int:
+    """The cores this process may run on (a SLURM or taskset allocation, not the machine's)."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+def resolve_overlap(cfg: DictConfig) -> bool:
+    """``overlap`` as a bool: ``auto`` is true where overlapping can pay and is allowed.
+
+    It pays with a second core for the env's process (the training is the same either
+    way, bit for bit: ``tests/test_recipe.py``, ``tests/test_vectorized_steps.py``), and
+    is allowed for the COACH methods with the simulated teacher, the recipe's own
+    collector and, for many seeds, not with ``batched_env=parallel``.
+    """
+    overlap = cfg.get("overlap", False)
+    if overlap != "auto":
+        return bool(overlap)
+    return (
+        available_cores() >= 2
+        and cfg.method.name in METHODS
+        and cfg.teacher.kind == "simulated"
+        and cfg.get("collector", "lean") == "lean"
+        and (int(cfg.get("num_seeds", 1)) == 1 or cfg.get("batched_env", "vector") != "parallel")
+    )
+
+
+def resolve_eval_worker(cfg: DictConfig) -> bool:
+    """``eval_worker`` as a bool: ``auto`` is true where this process may use 2+ cores
+    (:mod:`~torchrl_coach.runs.evaluations`: the same results, beside the training)."""
+    value = cfg.get("eval_worker", False)
+    return available_cores() >= 2 if value == "auto" else bool(value)
 
 
 def validate_config(cfg: DictConfig) -> None:
@@ -480,13 +522,18 @@ CHECKPOINT_NAME = "checkpoint.pt"
 
 def save_run_state(run: Run, run_dir: str | Path, counters: dict[str, Any]) -> Path:
     """The whole state of a run (networks, optimizers, buffer, teacher, counters), atomically."""
+    return write_atomically(Path(run_dir) / CHECKPOINT_NAME, run_state_bytes(run, counters))
+
+
+def run_state_bytes(run: Run, counters: dict[str, Any]) -> bytes:
+    """:func:`save_run_state`'s file as bytes: the run as it is now, to be written later."""
     payload = {
         "updater": run.updater.state_dict(),
         "teacher": run.teacher.state_dict(),
         "buffer": run.buffer.state_dict() if run.buffer is not None else None,
         "counters": dict(counters),
     }
-    return save_checkpoint(Path(run_dir) / CHECKPOINT_NAME, payload, run.meta)
+    return checkpoint_bytes(payload, run.meta)
 
 
 def restore_run_state(run: Run, run_dir: str | Path) -> dict[str, Any]:

@@ -113,7 +113,7 @@ def dagger_problems(cfg: DictConfig) -> list[str]:
             "method=dagger trains one seed per process (num_seeds=1); run seeds as a multirun, "
             "e.g. -m seed=0,1,2."
         )
-    if cfg.get("overlap", False):
+    if cfg.get("overlap", False) is True:
         problems.append("method=dagger does not run with overlap=true.")
     if cfg.get("resume"):
         problems.append("method=dagger runs cannot be resumed (resume=null).")

@@ -51,7 +51,7 @@ LEARNER_ACTION_KEY = "learner_action"
 def hg_dagger_problems(cfg: DictConfig) -> list[str]:
     """What ``method=hg_dagger`` cannot run with, one line per setting (empty: fine)."""
     problems = []
-    if cfg.get("overlap", False):
+    if cfg.get("overlap", False) is True:
         problems.append("method=hg_dagger does not run with overlap=true.")
     return problems
 
