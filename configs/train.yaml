@@ -38,8 +38,8 @@ total_steps: 75000           # 75000 steps of 0.0125 s: about 15 min of simulate
 eval_interval: 2500          # steps between evaluations
 eval_episodes: 5             # the thesis evaluates each policy five times
 num_threads: 1               # torch threads; small batches run fastest on one
-overlap: auto                # auto: true where this process may use 2+ cores and the run allows it | true: the env steps in a 2nd process while this one updates | false
-eval_worker: auto            # auto: the evaluations in a child process, beside the training, where this process may use 2+ cores | true | false
+overlap: auto                # auto: true where this process may use 2+ cores, the run has 5000+ steps and allows it | true: the env steps in a 2nd process while this one updates | false
+eval_worker: auto            # auto: true where this process may use 2+ cores and the run has 5000+ steps | true: the evaluations in a child process, beside the training | false
 collector: lean              # single runs: lean (the env stepped by the loop itself) | torchrl (TorchRL's Collector); the same steps
 progress: true               # tqdm progress bar
 checkpoint: true             # save the run state at every evaluation

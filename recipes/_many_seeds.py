@@ -21,8 +21,15 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl._utils import timeit
 from tqdm import tqdm
 
-from torchrl_coach.runs.checkpoint import save_checkpoint
-from torchrl_coach.runs.experiment import evaluate_stacked, resolve_overlap
+from torchrl_coach.runs.checkpoint import checkpoint_bytes, write_atomically
+from torchrl_coach.runs.evaluations import Evaluations, EvaluationWorker, make_all
+from torchrl_coach.runs.experiment import (
+    EVAL_SEED_OFFSET,
+    base_env_factory,
+    evaluate_stacked,
+    resolve_eval_worker,
+    resolve_overlap,
+)
 from torchrl_coach.runs.interrupt import StopRequest
 from torchrl_coach.runs.many_seeds import (
     VECTORIZED_CHECKPOINT,
@@ -35,6 +42,7 @@ from torchrl_coach.runs.tracking import (
     AGGREGATE_PREFIX,
     discard_rows_after,
     episode_metrics,
+    eval_columns,
     eval_metrics,
     finish,
     log_metrics,
@@ -90,6 +98,57 @@ def train_many_seeds(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     episode_steps, episode_corrections, interval_corrections = (zeros() for _ in range(3))
     interval_steps = 0
     last = {"success_rate": float("nan")}
+    # The evaluations (eval_worker=auto: in a child process where a second core is free,
+    # the same results), their rows and checkpoints logged and written in step order
+    worker = None
+    if resolve_eval_worker(cfg):
+        factories = [base_env_factory(cfg, s + EVAL_SEED_OFFSET) for s in seeds]  # eval_envs'
+        worker = EvaluationWorker(
+            partial(make_all, factories),
+            updater.policy,
+            int(cfg.eval_episodes),
+            evaluate_fn=evaluate_stacked,
+        )
+    evaluations = Evaluations(
+        updater.policy,
+        run.eval_envs,
+        int(cfg.eval_episodes),
+        evaluate_fn=evaluate_stacked,
+        worker=worker,
+        checkpoint_path=run_dir / VECTORIZED_CHECKPOINT,
+    )
+
+    def log_evaluation(results: list, step: int, rows: list, feedback_rate, wall: float) -> None:
+        for r in range(n):
+            log_metrics(loggers[r], {**rows[r], **eval_columns(results[r])}, step)
+        success = torch.tensor([res["success_rate"] for res in results], dtype=torch.float64)
+        aggregate = {
+            "num_seeds": n,
+            "success_rate_mean": float(success.mean()),
+            "success_rate_std": _std(success),
+            "feedback_rate_mean": float(feedback_rate.mean()),
+            "feedback_rate_std": _std(feedback_rate),
+            "wall_time": wall,
+        }
+        log_metrics(
+            aggregate_loggers, {f"{AGGREGATE_PREFIX}{k}": v for k, v in aggregate.items()}, step
+        )
+        last.update(
+            success_rate=float(success.mean()),
+            success_rate_std=_std(success),
+            per_seed={s: res for s, res in zip(seeds, results)},
+        )
+
+    def state(step: int) -> bytes:
+        payload = {
+            "updater": updater.state_dict(),
+            "teacher": run.teacher.state_dict(),
+            "step": step,
+            "episode": episode.clone(),
+            "seeds": seeds,
+        }
+        return checkpoint_bytes(payload, {**run.meta, "num_seeds": n})
+
     start = time.perf_counter()
     pbar = tqdm(
         total=total, initial=done_steps, disable=not cfg.progress, unit="step", desc=f"{n} seeds"
@@ -114,24 +173,20 @@ def train_many_seeds(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                         int(episode_corrections[r]),
                         bool(success[r]),
                     )
-                    log_metrics(loggers[r], metrics, step)
+                    evaluations.later(partial(log_metrics, loggers[r], metrics, step))
                 episode_steps[done] = 0
                 episode_corrections[done] = 0
 
             if step % interval == 0 or step == total:
-                with timeit("vec/eval"):  # every run's evaluate, one stacked forward per step
-                    results = evaluate_stacked(
-                        updater.policy, run.eval_envs, int(cfg.eval_episodes)
-                    )
                 mean_losses = updater.pop_losses()
                 feedback_rate = 100.0 * interval_corrections.double() / interval_steps
                 wall = time.perf_counter() - start
                 lengths = updater.buffer.lengths()
-                for r in range(n):
-                    metrics = eval_metrics(
+                rows = [  # each run's columns of this step; the results come later
+                    eval_metrics(
                         step,
                         int(episode[r]),
-                        results[r],
+                        {},
                         feedback_rate=float(feedback_rate[r]),
                         corrections=int(updater.counts["corrections"][r]),
                         buffer_size=int(lengths[r]),
@@ -142,42 +197,25 @@ def train_many_seeds(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                             **noise_metrics(run.teacher, r),  # teacher.noise's counts
                         },
                     )
-                    log_metrics(loggers[r], metrics, step)
-                success = torch.tensor(
-                    [res["success_rate"] for res in results], dtype=torch.float64
-                )
-                aggregate = {
-                    "num_seeds": n,
-                    "success_rate_mean": float(success.mean()),
-                    "success_rate_std": _std(success),
-                    "feedback_rate_mean": float(feedback_rate.mean()),
-                    "feedback_rate_std": _std(feedback_rate),
-                    "wall_time": wall,
-                }
-                log_metrics(
-                    aggregate_loggers,
-                    {f"{AGGREGATE_PREFIX}{k}": v for k, v in aggregate.items()},
-                    step,
-                )
-                last = {
-                    "success_rate": float(success.mean()),
-                    "success_rate_std": _std(success),
-                    "per_seed": {s: res for s, res in zip(seeds, results)},
-                }
+                    for r in range(n)
+                ]
+                with timeit("vec/eval"):  # every run's evaluate, one stacked forward per step
+                    evaluations.evaluate(
+                        partial(
+                            log_evaluation,
+                            step=step,
+                            rows=rows,
+                            feedback_rate=feedback_rate,
+                            wall=wall,
+                        ),
+                        state(step) if cfg.checkpoint else None,  # written after the rows
+                    )
                 interval_steps = 0
                 interval_corrections.zero_()
-            if cfg.checkpoint and (step % interval == 0 or step == total or stop.requested):
-                save_checkpoint(
-                    run_dir / VECTORIZED_CHECKPOINT,
-                    {
-                        "updater": updater.state_dict(),
-                        "teacher": run.teacher.state_dict(),
-                        "step": step,
-                        "episode": episode.clone(),
-                        "seeds": seeds,
-                    },
-                    {**run.meta, "num_seeds": n},
-                )
+            elif cfg.checkpoint and stop.requested:
+                evaluations.finish()  # their rows and checkpoints first
+                write_atomically(run_dir / VECTORIZED_CHECKPOINT, state(step))
+            evaluations.poll()
             pbar.update(1)
             if step % 50 == 0 or step == total:
                 pbar.set_postfix(
@@ -192,6 +230,7 @@ def train_many_seeds(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         stop.restore()
         pbar.close()
         steps.shutdown()
+        evaluations.close()
         run.close()
         save_run_models(run, run_dir)
         for logger_list in (*loggers, aggregate_loggers):

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import logging
 import time
+from functools import partial
 from pathlib import Path
 
 import hydra
@@ -44,8 +45,10 @@ from torchrl_coach.runs.interrupt import StopRequest
 from torchrl_coach.runs.tracking import (
     discard_rows_after,
     episode_metrics,
+    eval_columns,
     eval_metrics,
     finish,
+    log_metrics,
     make_loggers,
 )
 from torchrl_coach.runs.video import check_video_config, make_eval_video
@@ -132,13 +135,18 @@ def main(cfg: DictConfig) -> dict:
         eval_env = base_env_factory(cfg, int(cfg.seed) + EVAL_SEED_OFFSET)  # run.eval_env's
         worker = EvaluationWorker(eval_env, run.policy, int(cfg.eval_episodes))
     evaluations = Evaluations(
-        loggers,
         run.policy,
         run.eval_env,
         int(cfg.eval_episodes),
         worker=worker,
         checkpoint_path=run_dir / CHECKPOINT_NAME,
     )
+    last_eval = {"success_rate": float("nan")}
+
+    def log_evaluation(results: dict, row: dict, step: int) -> None:
+        last_eval.update(results)
+        log_metrics(loggers, {**row, **eval_columns(results)}, step)
+
     episode_steps, episode_corrections = 0, 0
     interval_steps, interval_corrections = 0, 0
     start = time.perf_counter()
@@ -157,7 +165,7 @@ def main(cfg: DictConfig) -> dict:
                 episode += 1
                 success = bool(data["next", "success"].any())
                 metrics = episode_metrics(episode, episode_steps, episode_corrections, success)
-                evaluations.log(metrics, step)
+                evaluations.later(partial(log_metrics, loggers, metrics, step))
                 episode_steps, episode_corrections = 0, 0
 
             if step % int(cfg.eval_interval) == 0 or step == int(cfg.total_steps):
@@ -177,14 +185,15 @@ def main(cfg: DictConfig) -> dict:
                 )
                 counters = {"step": step, "episode": episode}
                 state = run_state_bytes(run, counters) if cfg.checkpoint else None
-                evaluations.evaluate(step, row, state)  # the checkpoint after the row
+                # logged (with the checkpoint after it) when the results are in
+                evaluations.evaluate(partial(log_evaluation, row=row, step=step), state)
                 if video is not None:
                     video.maybe_record(run.policy, step)
                 interval_steps, interval_corrections = 0, 0
             evaluations.poll()
             pbar.update(1)
             if step % 50 == 0 or step == int(cfg.total_steps):
-                success = evaluations.last["success_rate"]
+                success = last_eval["success_rate"]
                 pbar.set_postfix(
                     success="-" if success != success else f"{success:.0%}",  # nan: no eval yet
                     feedback=f"{run.teacher.feedback_rate:.0%}",
@@ -207,7 +216,7 @@ def main(cfg: DictConfig) -> dict:
         finish(loggers)
     if stop.requested:
         stop.exit(run_dir, step, saved=bool(cfg.checkpoint))
-    return evaluations.last
+    return last_eval
 
 
 if __name__ == "__main__":

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from functools import partial
 
 import pytest
@@ -11,8 +10,8 @@ import torch
 from torchrl_coach.envs import make_env
 from torchrl_coach.modules.models import make_policy
 from torchrl_coach.runs.checkpoint import load_checkpoint
-from torchrl_coach.runs.evaluations import Evaluations, EvaluationWorker
-from torchrl_coach.runs.experiment import evaluate
+from torchrl_coach.runs.evaluations import Evaluations, EvaluationWorker, make_all
+from torchrl_coach.runs.experiment import evaluate, evaluate_stacked
 
 ENV = partial(make_env, "plate-slide", seed=7, max_episode_steps=40)
 
@@ -66,14 +65,27 @@ def test_a_failed_evaluation_is_reported_and_the_worker_goes_on():
         worker.close()
 
 
-class Recorder:
-    """A logger's log_metrics, recorded."""
+def test_the_worker_evaluates_stacked_runs_as_the_many_seeds_loop_would():
+    # evaluate_stacked of three runs on their three eval envs, here and in the child
+    from torchrl_coach.modules.stacked import StackedMLP, StackedPolicy
 
-    def __init__(self) -> None:
-        self.rows: list[tuple[int, dict]] = []
-
-    def log_metrics(self, metrics, step=None):
-        self.rows.append((step, dict(metrics)))
+    factories = [partial(make_env, "plate-slide", seed=s, max_episode_steps=30) for s in (1, 2, 3)]
+    policy = StackedPolicy(StackedMLP([policy_at(v) for v in range(3)]))
+    worker = EvaluationWorker(
+        partial(make_all, factories), policy, episodes=1, evaluate_fn=evaluate_stacked
+    )
+    try:
+        envs = make_all(factories)
+        expected = []
+        for _ in range(2):
+            worker.submit(policy)
+            expected.append(evaluate_stacked(policy, envs, 1))
+            for p in policy.net.params:  # the parameters move on while the child evaluates
+                p.add_(0.05)
+        results = [worker.result() for _ in range(2)]
+    finally:
+        worker.close()
+    assert results == expected and results[0] != results[1]
 
 
 class HeldWorker:
@@ -99,58 +111,58 @@ class HeldWorker:
         pass
 
 
-def test_rows_wait_for_the_evaluation_before_them_and_checkpoints_for_their_row(tmp_path):
-    recorder, worker = Recorder(), HeldWorker()
+def test_logs_wait_for_the_evaluation_before_them_and_checkpoints_for_its_results(tmp_path):
+    logged, worker = [], HeldWorker()
     path = tmp_path / "checkpoint.pt"
-    evaluations = Evaluations(
-        [recorder], policy_at(0), None, 1, worker=worker, checkpoint_path=path
-    )
-    evaluations.log({"episode/length": 3.0}, 90)  # nothing out: logged at once
-    assert [s for s, _ in recorder.rows] == [90]
+    evaluations = Evaluations(policy_at(0), None, 1, worker=worker, checkpoint_path=path)
+
+    def row(step):
+        return partial(logged.append, step)
+
+    def evaluation(step):
+        return lambda results: logged.append((step, results["success_rate"]))
+
+    evaluations.later(row(90))  # nothing out: logged at once
+    assert logged == [90]
     state = b"the state of step 100"
-    evaluations.evaluate(100, {"eval/step": 100.0}, state)
-    evaluations.log({"episode/length": 4.0}, 130)
-    evaluations.evaluate(200, {"eval/step": 200.0}, b"the state of step 200")
-    evaluations.log({"episode/length": 5.0}, 210)
+    evaluations.evaluate(evaluation(100), state)
+    evaluations.later(row(130))
+    evaluations.evaluate(evaluation(200), b"the state of step 200")
+    evaluations.later(row(210))
     evaluations.poll()
-    assert [s for s, _ in recorder.rows] == [90] and not path.exists()
-    assert math.isnan(evaluations.last["success_rate"])
+    assert logged == [90] and not path.exists()
 
     worker.released = 1  # the first evaluation is in: its row, its checkpoint, the row after
     evaluations.poll()
-    assert [s for s, _ in recorder.rows] == [90, 100, 130]
-    assert recorder.rows[1][1] == {"eval/step": 100.0, "eval/success_rate": 0.0}
-    assert path.read_bytes() == state and evaluations.last == {"success_rate": 0.0}
+    assert logged == [90, (100, 0.0), 130]
+    assert path.read_bytes() == state
 
-    evaluations.log({"episode/length": 6.0}, 220)  # still behind the second evaluation
-    assert evaluations.finish() == {"success_rate": 1.0}  # waits for it
-    assert [s for s, _ in recorder.rows] == [90, 100, 130, 200, 210, 220]
+    evaluations.later(row(220))  # still behind the second evaluation
+    evaluations.finish()  # waits for it
+    assert logged == [90, (100, 0.0), 130, (200, 1.0), 210, 220]
     assert path.read_bytes() == b"the state of step 200"
 
 
-def test_without_a_worker_each_evaluation_is_made_and_logged_at_its_step(tmp_path):
-    recorder, policy, env = Recorder(), policy_at(1), ENV()
-    evaluations = Evaluations([recorder], policy, env, 1, checkpoint_path=tmp_path / "c.pt")
-    evaluations.evaluate(50, {"eval/step": 50.0})
-    expected = evaluate(policy, ENV(), 1)
-    assert recorder.rows == [
-        (50, {"eval/step": 50.0, **{f"eval/{k}": v for k, v in expected.items()}})
-    ]
-    assert evaluations.last == expected and not (tmp_path / "c.pt").exists()  # no state given
+def test_without_a_worker_each_evaluation_is_made_and_logged_at_once(tmp_path):
+    logged, policy = [], policy_at(1)
+    path = tmp_path / "c.pt"
+    evaluations = Evaluations(policy, ENV(), 1, checkpoint_path=path)
+    evaluations.evaluate(logged.append)
+    assert logged == [evaluate(policy, ENV(), 1)] and not path.exists()  # no state given
+    evaluations.evaluate(logged.append, b"state")
+    assert len(logged) == 2 and path.read_bytes() == b"state"
 
 
-def test_a_run_with_its_evaluations_out_leaves_a_checkpoint_with_its_row(tmp_path):
+def test_a_stopped_run_logs_its_evaluations_out_and_leaves_their_checkpoint(tmp_path):
     # The recipe's way: the state bytes of the evaluation's step, written after its row.
     from torchrl_coach.runs.checkpoint import checkpoint_bytes
 
-    recorder, worker = Recorder(), HeldWorker()
+    logged, worker = [], HeldWorker()
     path = tmp_path / "checkpoint.pt"
-    evaluations = Evaluations(
-        [recorder], policy_at(0), None, 1, worker=worker, checkpoint_path=path
-    )
+    evaluations = Evaluations(policy_at(0), None, 1, worker=worker, checkpoint_path=path)
     state = checkpoint_bytes({"counters": {"step": 100}}, {"task": "plate-slide"})
-    evaluations.evaluate(100, {}, state)
+    evaluations.evaluate(logged.append, state)
     evaluations.close()  # a stopped run: its evaluations first
     payload, meta = load_checkpoint(path)
     assert payload["counters"] == {"step": 100} and meta == {"task": "plate-slide"}
-    assert [s for s, _ in recorder.rows] == [100]
+    assert logged == [{"success_rate": 0.0}]

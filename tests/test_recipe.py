@@ -178,13 +178,12 @@ AUTO_OVERLAP = [  # overrides, overlap=auto's answer on 2 cores
     ("env=kuka_push_box teacher=person", False),
     ("env=kuka_push_box", True),
     ("overlap=false", False),
+    ("total_steps=4999", False),  # too short to win back a child's start
 ]
 
 
 @pytest.mark.parametrize("override, expected", AUTO_OVERLAP)
-def test_overlap_auto_overlaps_where_a_second_core_and_the_run_allow(
-    monkeypatch, override, expected
-):
+def test_auto_makes_children_where_a_second_core_and_the_run_allow(monkeypatch, override, expected):
     from hydra import compose, initialize_config_dir
 
     from torchrl_coach.runs import experiment
@@ -194,8 +193,11 @@ def test_overlap_auto_overlaps_where_a_second_core_and_the_run_allow(
     assert experiment.config_problems(cfg) == []
     monkeypatch.setattr(experiment, "available_cores", lambda: 2)
     assert experiment.resolve_overlap(cfg) is expected
+    # the evaluations: in a child wherever it pays, whatever the method or collector
+    assert experiment.resolve_eval_worker(cfg) is (override != "total_steps=4999")
     monkeypatch.setattr(experiment, "available_cores", lambda: 1)  # e.g. a 1-CPU SLURM task
     assert experiment.resolve_overlap(cfg) is (override == "overlap=true")
+    assert experiment.resolve_eval_worker(cfg) is False
 
 
 def test_evaluate_on_a_folder_without_models(tmp_path):

@@ -1,4 +1,5 @@
-"""Many seeds with overlap=true (envs and oracles in a worker) train exactly as in one process."""
+"""Many seeds with overlap=true (envs and oracles in a worker) and eval_worker=true (the
+evaluations in a child process) train and log exactly as in one process."""
 
 import csv
 import sys
@@ -48,7 +49,7 @@ def test_overlapped_seeds_train_exactly_as_in_one_process(tmp_path, method):
     common = [f"method={method}", "num_seeds=3", "seed=5", "total_steps=240"]
     common += ["eval_interval=120", "eval_episodes=1", "env.max_episode_steps=60"]
     for overlap in ("false", "true"):
-        train(tmp_path / overlap, *common, f"overlap={overlap}")
+        train(tmp_path / overlap, *common, f"overlap={overlap}", f"eval_worker={overlap}")
     one, two = tmp_path / "false", tmp_path / "true"
     assert list(read_scalars(one, prefix=AGGREGATE_PREFIX)) == [120, 240]
     # the aggregate across seeds (the folder's own logs), then each seed's

@@ -6,7 +6,10 @@ evaluation's alone. So the evaluation can run beside the training's steps after 
 on a core the training leaves idle (the env worker of ``overlap=true`` waits for the
 updates most of each step; without overlap the second core is idle). Its results are
 those of :func:`~torchrl_coach.runs.experiment.evaluate` in the training's process, bit
-for bit (``tests/test_evaluations.py``); only when they are logged changes.
+for bit (``tests/test_evaluations.py``), and so are the many-seeds loop's, whose stacked
+policies the child evaluates with
+:func:`~torchrl_coach.runs.experiment.evaluate_stacked` on the runs' eval envs; only
+when they are logged changes.
 
 :class:`Evaluations` keeps the run's log rows in step order all the same: a row logged
 while an evaluation is out waits for it (W&B takes a run's steps in order only), and the
@@ -21,26 +24,23 @@ from __future__ import annotations
 import copy
 import io
 import json
-import math
 import os
 import signal
 import traceback
 from collections import deque
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
 import torch.multiprocessing as mp
-from tensordict.nn import TensorDictModule
 from torchrl.envs import EnvBase
-from torchrl.record.loggers import Logger
 
 from torchrl_coach.envs.env_worker import stop_child, worker_start_method
+from torchrl_coach.modules.stacked import StackedPolicy
 from torchrl_coach.runs.checkpoint import write_atomically
 from torchrl_coach.runs.experiment import evaluate
-from torchrl_coach.runs.tracking import log_metrics
 
 _EVALUATE, _CLOSE = b"e", b"c"
 _OK, _ERROR = b"k", b"e"
@@ -48,7 +48,13 @@ _OK, _ERROR = b"k", b"e"
 NICENESS = 10
 
 
-def _serve(conn, env_factory: Callable[[], EnvBase], policy: TensorDictModule, episodes: int):
+def _serve(
+    conn,
+    env_factory: Callable[[], Any],
+    policy: torch.nn.Module,
+    episodes: int,
+    evaluate_fn: Callable,
+) -> None:
     """The child process: evaluates each policy state it is sent, in order."""
     torch.set_num_threads(1)
     # as the env worker's child: SIGTERM ends it, Ctrl-C is the parent's to handle
@@ -67,16 +73,41 @@ def _serve(conn, env_factory: Callable[[], EnvBase], policy: TensorDictModule, e
         except EOFError:  # the training's process is gone
             message = _CLOSE
         if message[:1] == _CLOSE:
-            env.close()
+            for e in env if isinstance(env, list) else [env]:
+                e.close()
             return
         try:
-            state = torch.load(io.BytesIO(message[1:]), weights_only=True)
-            policy.load_state_dict(state)
-            result = evaluate(policy, env, episodes)
+            _load_parameters(policy, torch.load(io.BytesIO(message[1:]), weights_only=True))
+            result = evaluate_fn(policy, env, episodes)
         except Exception:
             conn.send_bytes(_ERROR + traceback.format_exc().encode())
             continue
         conn.send_bytes(_OK + json.dumps(result).encode())
+
+
+def _parameters(policy: torch.nn.Module) -> dict[str, torch.Tensor]:
+    """What makes ``policy`` act as it does now: a module's state dict, or a
+    :class:`~torchrl_coach.modules.stacked.StackedPolicy`'s stacked parameters (its
+    :class:`~torchrl_coach.modules.stacked.StackedMLP` keeps them outside ``nn.Module``)."""
+    if isinstance(policy, StackedPolicy):
+        return {str(i): p for i, p in enumerate(policy.net.params)}
+    return policy.state_dict()
+
+
+@torch.no_grad()
+def _load_parameters(policy: torch.nn.Module, state: dict[str, torch.Tensor]) -> None:
+    if isinstance(policy, StackedPolicy):
+        if len(state) != len(policy.net.params):
+            raise ValueError(f"{len(state)} tensors for {len(policy.net.params)} parameters.")
+        for i, p in enumerate(policy.net.params):
+            p.copy_(state[str(i)])
+    else:
+        policy.load_state_dict(state)
+
+
+def make_all(factories: Sequence[Callable[[], EnvBase]]) -> list[EnvBase]:
+    """One env from each factory: the eval envs of stacked runs, made in the child."""
+    return [factory() for factory in factories]
 
 
 class EvaluationWorker:
@@ -88,10 +119,14 @@ class EvaluationWorker:
     returns at once, :meth:`result` waits for the oldest evaluation not yet returned.
 
     Args:
-        env_factory: makes the eval env in the child; picklable where it is spawned.
+        env_factory: makes the eval env in the child (for ``evaluate_stacked``, the list
+            of the runs' eval envs: :func:`make_all`); picklable where it is spawned.
         policy: the run's policy module (its architecture; the parameters are sent
             with each evaluation).
         episodes: episodes per evaluation.
+        evaluate_fn: :func:`~torchrl_coach.runs.experiment.evaluate` or
+            :func:`~torchrl_coach.runs.experiment.evaluate_stacked`; its results must be
+            JSON (numbers, lists, dicts).
         start_method: ``"fork"``, ``"spawn"`` or ``None`` (fork where it is safe, as
             :class:`~torchrl_coach.envs.env_worker.EnvWorker`).
         timeout: seconds to wait for the child to make its env.
@@ -102,10 +137,11 @@ class EvaluationWorker:
 
     def __init__(
         self,
-        env_factory: Callable[[], EnvBase],
-        policy: TensorDictModule,
+        env_factory: Callable[[], Any],
+        policy: torch.nn.Module,
         episodes: int,
         *,
+        evaluate_fn: Callable = evaluate,
         start_method: str | None = None,
         timeout: float = 120.0,
     ) -> None:
@@ -114,7 +150,9 @@ class EvaluationWorker:
         # A copy: a spawned child receives a module's tensors in shared memory, which would
         # otherwise be the training's own parameters, changing while it evaluates.
         self.process = ctx.Process(
-            target=_serve, args=(child, env_factory, copy.deepcopy(policy), episodes), daemon=True
+            target=_serve,
+            args=(child, env_factory, copy.deepcopy(policy), episodes, evaluate_fn),
+            daemon=True,
         )
         self.process.start()
         child.close()
@@ -126,10 +164,10 @@ class EvaluationWorker:
             self.close()
             raise
 
-    def submit(self, policy: TensorDictModule) -> None:
+    def submit(self, policy: torch.nn.Module) -> None:
         """Starts an evaluation of ``policy``'s parameters as they are now."""
         buffer = io.BytesIO()
-        torch.save(policy.state_dict(), buffer)
+        torch.save(_parameters(policy), buffer)
         try:
             self._conn.send_bytes(_EVALUATE + buffer.getvalue())
         except (BrokenPipeError, ConnectionResetError):
@@ -140,7 +178,7 @@ class EvaluationWorker:
         """Whether the oldest evaluation out has its result."""
         return self.pending > 0 and self._conn.poll(0)
 
-    def result(self) -> dict[str, float]:
+    def result(self) -> Any:
         """The oldest evaluation's result (waits for it)."""
         if self.pending == 0:
             raise RuntimeError("no evaluation was submitted.")
@@ -185,32 +223,27 @@ class EvaluationWorker:
 
 
 @dataclass
-class _Row:
-    step: int
-    metrics: dict[str, float]
-
-
-@dataclass
 class _Evaluation:
-    step: int
-    row: dict[str, float]  # the row's other columns, taken at the evaluation's step
-    checkpoint: bytes | None
+    on_results: Callable[[Any], None]
+    checkpoint: bytes | None  # the run's state at the evaluation's step
 
 
 class Evaluations:
-    """The evaluations of a run and its log rows, logged in step order.
+    """The evaluations of a run (or of many stacked runs), logged in step order.
 
-    :meth:`evaluate` evaluates the policy now (``worker=None``) or hands it to an
-    :class:`EvaluationWorker`; its row (``row`` plus the results under ``eval/``) is
-    logged when the results are in, then its checkpoint (``checkpoint``, bytes of the
-    run's state at that step) is written to ``checkpoint_path``. :meth:`log` logs a row at
-    once, or after the evaluations still out. Call :meth:`poll` once per step and
-    :meth:`finish` before the run's state is saved or the run ends.
+    :meth:`evaluate` evaluates the policy as it is now, here (``worker=None``) or by an
+    :class:`EvaluationWorker`; once the results are in, ``on_results(results)`` logs them
+    and the evaluation's ``checkpoint`` (bytes of the run's state at its step) is written
+    to ``checkpoint_path``. :meth:`later` makes a log call at once, or after the
+    evaluations still out. Call :meth:`poll` once per step, and :meth:`finish` before the
+    run's state is saved or the run ends.
 
     Args:
-        loggers: the run's loggers.
-        policy, env, episodes: what is evaluated and how (``env`` is used only without
-            a worker).
+        policy, env, episodes: what is evaluated, on which eval env(s), how many episodes
+            (``env`` is used only without a worker).
+        evaluate_fn: :func:`~torchrl_coach.runs.experiment.evaluate` or, for stacked
+            runs, :func:`~torchrl_coach.runs.experiment.evaluate_stacked` (the worker's
+            must be the same).
         worker: an :class:`EvaluationWorker` for evaluations beside the training, or
             ``None``.
         checkpoint_path: where each evaluation's checkpoint is written.
@@ -218,55 +251,50 @@ class Evaluations:
 
     def __init__(
         self,
-        loggers: list[Logger],
-        policy: TensorDictModule,
-        env: EnvBase,
+        policy: torch.nn.Module,
+        env: EnvBase | Sequence[EnvBase] | None,
         episodes: int,
         *,
+        evaluate_fn: Callable = evaluate,
         worker: EvaluationWorker | None = None,
         checkpoint_path: str | Path | None = None,
     ) -> None:
-        self.loggers, self.policy, self.env, self.episodes = loggers, policy, env, episodes
-        self.worker = worker
+        self.policy, self.env, self.episodes = policy, env, episodes
+        self.evaluate_fn, self.worker = evaluate_fn, worker
         self.checkpoint_path = None if checkpoint_path is None else Path(checkpoint_path)
-        #: the results of the last evaluation logged
-        self.last: dict[str, float] = {"success_rate": math.nan}
-        self._queue: deque[_Row | _Evaluation] = deque()
+        self._queue: deque[Callable[[], None] | _Evaluation] = deque()
 
-    def log(self, metrics: Mapping[str, float], step: int) -> None:
-        """Logs ``metrics`` at ``step``, after the rows of the evaluations still out."""
+    def later(self, log: Callable[[], None]) -> None:
+        """Calls ``log`` now, or after the evaluations still out have been logged."""
         if self._queue:
-            self._queue.append(_Row(step, dict(metrics)))
+            self._queue.append(log)
         else:
-            log_metrics(self.loggers, dict(metrics), step)
+            log()
 
-    def evaluate(
-        self, step: int, row: Mapping[str, float], checkpoint: bytes | None = None
-    ) -> None:
+    def evaluate(self, on_results: Callable[[Any], None], checkpoint: bytes | None = None) -> None:
         """Evaluates the policy as it is now; see the class."""
-        evaluation = _Evaluation(step, dict(row), checkpoint)
+        evaluation = _Evaluation(on_results, checkpoint)
         if self.worker is None:
-            self._log(evaluation, evaluate(self.policy, self.env, self.episodes))
+            self._done(evaluation, self.evaluate_fn(self.policy, self.env, self.episodes))
             return
         self.worker.submit(self.policy)
         self._queue.append(evaluation)
 
     def poll(self, wait: bool = False) -> None:
-        """Logs the evaluations whose results are in, and the rows after them."""
+        """Logs the evaluations whose results are in, and what was logged after them."""
         while self._queue:
             entry = self._queue[0]
-            if isinstance(entry, _Row):
-                log_metrics(self.loggers, entry.metrics, entry.step)
+            if not isinstance(entry, _Evaluation):
+                entry()
             elif wait or self.worker.ready():
-                self._log(entry, self.worker.result())
+                self._done(entry, self.worker.result())
             else:
                 return
             self._queue.popleft()
 
-    def finish(self) -> dict[str, float]:
-        """Waits for every evaluation out and logs it; returns the last results."""
+    def finish(self) -> None:
+        """Waits for every evaluation out and logs it."""
         self.poll(wait=True)
-        return self.last
 
     def close(self) -> None:
         """:meth:`finish`, then ends the worker (also when finishing fails)."""
@@ -276,9 +304,7 @@ class Evaluations:
             if self.worker is not None:
                 self.worker.close()
 
-    def _log(self, evaluation: _Evaluation, results: dict[str, Any]) -> None:
-        self.last = results
-        row = {**evaluation.row, **{f"eval/{k}": float(v) for k, v in results.items()}}
-        log_metrics(self.loggers, row, evaluation.step)
+    def _done(self, evaluation: _Evaluation, results: Any) -> None:
+        evaluation.on_results(results)
         if evaluation.checkpoint is not None and self.checkpoint_path is not None:
             write_atomically(self.checkpoint_path, evaluation.checkpoint)

@@ -382,7 +382,13 @@ def eval_metrics(
         **{k: v for k, v in losses.items() if not math.isnan(v)},
         "wall_time": wall_time,
     }
-    return {f"eval/{k}": float(v) for k, v in values.items()}
+    return eval_columns(values)
+
+
+def eval_columns(evaluation: Mapping[str, float]) -> dict[str, float]:
+    """:func:`~torchrl_coach.runs.experiment.evaluate`'s results as :func:`eval_metrics`
+    logs them, for a row whose other columns were taken before the results came in."""
+    return {f"eval/{k}": float(v) for k, v in evaluation.items()}
 
 
 def log_corrections(loggers: list[Logger], snapshot: Path | None, **metadata: Any) -> None:
