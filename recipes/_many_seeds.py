@@ -24,8 +24,6 @@ from tqdm import tqdm
 from torchrl_coach.runs.checkpoint import checkpoint_bytes, write_atomically
 from torchrl_coach.runs.evaluations import Evaluations, EvaluationWorker, make_all
 from torchrl_coach.runs.experiment import (
-    EVAL_SEED_OFFSET,
-    base_env_factory,
     evaluate_stacked,
     resolve_eval_worker,
     resolve_overlap,
@@ -102,9 +100,8 @@ def train_many_seeds(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     # the same results), their rows and checkpoints logged and written in step order
     worker = None
     if resolve_eval_worker(cfg):
-        factories = [base_env_factory(cfg, s + EVAL_SEED_OFFSET) for s in seeds]  # eval_envs'
         worker = EvaluationWorker(
-            partial(make_all, factories),
+            partial(make_all, run.eval_env_factories),
             updater.policy,
             int(cfg.eval_episodes),
             evaluate_fn=evaluate_stacked,
@@ -149,11 +146,13 @@ def train_many_seeds(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
         }
         return checkpoint_bytes(payload, {**run.meta, "num_seeds": n})
 
+    # before the progress bar, whose monitor thread would make the env worker be spawned
+    # (seconds) instead of forked (torchrl_coach.envs.env_worker.worker_start_method)
+    steps = VectorizedSteps(run, total - done_steps, overlap=resolve_overlap(cfg))
     start = time.perf_counter()
     pbar = tqdm(
         total=total, initial=done_steps, disable=not cfg.progress, unit="step", desc=f"{n} seeds"
     )
-    steps = VectorizedSteps(run, total - done_steps, overlap=resolve_overlap(cfg))
     stop = StopRequest()  # Ctrl-C, SIGTERM: end this step, save the run there, exit
     try:
         for step, (data, info) in enumerate(steps, start=done_steps + 1):

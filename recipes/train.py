@@ -28,9 +28,7 @@ from torchrl_coach.runs.cli import report_errors
 from torchrl_coach.runs.evaluations import Evaluations, EvaluationWorker
 from torchrl_coach.runs.experiment import (
     CHECKPOINT_NAME,
-    EVAL_SEED_OFFSET,
     TrainingSteps,
-    base_env_factory,
     build_run,
     resolve_eval_worker,
     resolve_overlap,
@@ -132,8 +130,7 @@ def main(cfg: DictConfig) -> dict:
     # the same results), their rows and checkpoints logged and written in step order
     worker = None
     if resolve_eval_worker(cfg):
-        eval_env = base_env_factory(cfg, int(cfg.seed) + EVAL_SEED_OFFSET)  # run.eval_env's
-        worker = EvaluationWorker(eval_env, run.policy, int(cfg.eval_episodes))
+        worker = EvaluationWorker(run.eval_env_factory, run.policy, int(cfg.eval_episodes))
     evaluations = Evaluations(
         run.policy,
         run.eval_env,

@@ -9,6 +9,7 @@ import threading
 
 import pytest
 import torch
+from children import child_outlives_killed_parent
 
 from torchrl_coach.envs import make_env
 from torchrl_coach.envs.env_worker import EnvWorker, LocalEnvStepper, worker_start_method
@@ -139,3 +140,18 @@ def test_a_forked_worker_ends_on_sigterm_whatever_the_parent_handles():
     w.process.join(10)
     assert w.process.exitcode == -signal.SIGTERM
     w.close()
+
+
+_KEPT: list = []  # the worker of the process the test kills, kept (not closed) until then
+
+
+def _start_worker() -> int:
+    factory = functools.partial(make_env, "plate-slide", seed=0)
+    _KEPT.append(EnvWorker(factory, factory().fake_tensordict(), start_method="fork"))
+    return _KEPT[-1].process.pid
+
+
+def test_the_worker_ends_when_its_parent_is_killed():
+    # A forked child holds a copy of its parent's end of the pipe (no end of file when the
+    # parent dies, e.g. SIGKILL or out of memory): it must notice and end, not wait forever.
+    assert not child_outlives_killed_parent(_start_worker)

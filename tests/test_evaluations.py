@@ -6,6 +6,7 @@ from functools import partial
 
 import pytest
 import torch
+from children import child_outlives_killed_parent
 
 from torchrl_coach.envs import make_env
 from torchrl_coach.modules.models import make_policy
@@ -86,6 +87,20 @@ def test_the_worker_evaluates_stacked_runs_as_the_many_seeds_loop_would():
     finally:
         worker.close()
     assert results == expected and results[0] != results[1]
+
+
+_KEPT: list = []  # the worker of the process the test kills, kept (not closed) until then
+
+
+def _start_worker() -> int:
+    _KEPT.append(EvaluationWorker(ENV, policy_at(0), episodes=1, start_method="fork"))
+    return _KEPT[-1].process.pid
+
+
+def test_the_worker_ends_when_the_training_process_is_killed():
+    # A forked child holds a copy of its parent's end of the pipe (no end of file when the
+    # parent dies): it must notice the parent is gone and end, not wait forever.
+    assert not child_outlives_killed_parent(_start_worker)
 
 
 class HeldWorker:

@@ -34,6 +34,7 @@ shared-memory tensordicts (used in turn) and a pipe.
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
 import sys
 import threading
@@ -148,13 +149,26 @@ def _serve(
     conn.send_bytes(_OK)
     views = [slot_views(s) for s in slots]
     root = None
+    parent = os.getppid()
     while True:
-        message = conn.recv_bytes()
+        # In slices: a forked child holds a copy of the parent's end of the pipe, so a
+        # parent that was killed (SIGKILL, out of memory) leaves no end of file to read,
+        # only a new parent process.
+        if not conn.poll(1.0):
+            if os.getppid() != parent:
+                env.close()
+                return
+            continue
+        try:
+            message = conn.recv_bytes()
+        except EOFError:
+            message = _CLOSE
         command, slot = message[:1], message[1:2]
         try:
             if command == _CLOSE:
                 env.close()
-                conn.send_bytes(_OK)
+                with contextlib.suppress(OSError):  # a parent that is gone takes no answer
+                    conn.send_bytes(_OK)
                 return
             root = serve_command(env, root, views[slot[0]], oracle, reset=command == _RESET)
         except Exception as err:  # e.g. a non-finite action: the env refused the step

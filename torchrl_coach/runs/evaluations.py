@@ -67,22 +67,31 @@ def _serve(
         conn.send_bytes(_ERROR + traceback.format_exc().encode())
         return
     conn.send_bytes(_OK)
+    parent = os.getppid()
     while True:
+        # In slices: a forked child holds a copy of the parent's end of the pipe, so a
+        # training process that was killed leaves no end of file to read, only a new parent.
+        if not conn.poll(1.0):
+            if os.getppid() != parent:
+                break
+            continue
         try:
             message = conn.recv_bytes()
         except EOFError:  # the training's process is gone
             message = _CLOSE
         if message[:1] == _CLOSE:
-            for e in env if isinstance(env, list) else [env]:
-                e.close()
-            return
+            break
         try:
             _load_parameters(policy, torch.load(io.BytesIO(message[1:]), weights_only=True))
-            result = evaluate_fn(policy, env, episodes)
+            answer = _OK + json.dumps(evaluate_fn(policy, env, episodes)).encode()
         except Exception:
-            conn.send_bytes(_ERROR + traceback.format_exc().encode())
-            continue
-        conn.send_bytes(_OK + json.dumps(result).encode())
+            answer = _ERROR + traceback.format_exc().encode()
+        try:
+            conn.send_bytes(answer)
+        except OSError:  # the training's process is gone (a broken pipe)
+            break
+    for e in env if isinstance(env, list) else [env]:
+        e.close()
 
 
 def _parameters(policy: torch.nn.Module) -> dict[str, torch.Tensor]:

@@ -284,6 +284,8 @@ class Run:
     #: what acts in ``env`` during training, where it is not ``policy`` (HG-DAgger's teacher
     #: takes over); ``policy`` alone is evaluated and saved
     acting_policy: TensorDictModuleBase | None = None
+    #: makes another copy of ``eval_env`` (an evaluation worker's); picklable
+    eval_env_factory: partial | None = None
 
 
 def _kuka(cfg: DictConfig) -> str:
@@ -319,7 +321,8 @@ def build_run(
     env_factory = base_env_factory(cfg, int(cfg.seed))
     base_env = env_factory()
     env = TransformedEnv(base_env, TeacherTransform(teacher))
-    eval_env = make_base_env(cfg, int(cfg.seed) + EVAL_SEED_OFFSET)
+    eval_env_factory = base_env_factory(cfg, int(cfg.seed) + EVAL_SEED_OFFSET)
+    eval_env = eval_env_factory()
     observation_dim = env.observation_spec["observation"].shape[-1]
     action_dim = env.action_spec.shape[-1]
     policy = make_policy(observation_dim, action_dim, num_cells=cfg.policy_cells)
@@ -343,6 +346,7 @@ def build_run(
     return Run(
         env=env,
         eval_env=eval_env,
+        eval_env_factory=eval_env_factory,
         teacher=teacher,
         policy=policy,
         human_model=human_model,

@@ -21,7 +21,6 @@ from torchrl_coach.runs.experiment import (
     EVAL_SEED_OFFSET,
     Run,
     base_env_factory,
-    make_base_env,
     make_simulated_teacher,
     run_meta,
 )
@@ -45,7 +44,8 @@ def build_hg_dagger_run(cfg: DictConfig, *, teacher: Teacher | None = None) -> R
     env_factory = base_env_factory(cfg, seed)
     # no TeacherTransform: the teacher judges in the policy; only its episode-start hook here
     env = TransformedEnv(env_factory(), EpisodeStartTransform(teacher))
-    eval_env = make_base_env(cfg, seed + EVAL_SEED_OFFSET)
+    eval_env_factory = base_env_factory(cfg, seed + EVAL_SEED_OFFSET)
+    eval_env = eval_env_factory()
     observation_dim = env.observation_spec["observation"].shape[-1]
     action_dim = env.action_spec.shape[-1]
     policy = make_policy(observation_dim, action_dim, num_cells=cfg.policy_cells)
@@ -57,6 +57,7 @@ def build_hg_dagger_run(cfg: DictConfig, *, teacher: Teacher | None = None) -> R
     return Run(
         env=env,
         eval_env=eval_env,
+        eval_env_factory=eval_env_factory,
         teacher=teacher,
         policy=policy,
         human_model=None,

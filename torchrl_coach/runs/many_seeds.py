@@ -56,8 +56,8 @@ from torchrl_coach.modules.models import make_human_model, make_policy
 from torchrl_coach.runs.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from torchrl_coach.runs.experiment import (
     EVAL_SEED_OFFSET,
+    base_env_factory,
     env_kwargs,
-    make_base_env,
     make_simulated_teacher,
     run_meta,
     updater_settings,
@@ -85,6 +85,8 @@ class VectorizedRun:
     env_factory: partial | None = None
     #: what acts in the envs: the updater's policies, or HG-DAgger's intervening teacher
     acting_policy: TensorDictModuleBase | None = None
+    #: make another copy of each of ``eval_envs`` (an evaluation worker's); picklable
+    eval_env_factories: list[partial] | None = None
 
     def __post_init__(self) -> None:
         if self.acting_policy is None:
@@ -144,7 +146,8 @@ def build_vectorized_run(cfg: DictConfig) -> VectorizedRun:
     # HG-DAgger's teacher judges in the acting policy, before the step: it decides the action
     judge = EpisodeStartTransform(teacher) if hg_dagger else TeacherTransform(teacher)
     env = TransformedEnv(base, judge)
-    eval_envs = [make_base_env(cfg, s + EVAL_SEED_OFFSET) for s in seeds]
+    eval_env_factories = [base_env_factory(cfg, s + EVAL_SEED_OFFSET) for s in seeds]
+    eval_envs = [make() for make in eval_env_factories]
     action_spec = env.action_spec_unbatched
     observation_dim = env.observation_spec_unbatched["observation"].shape[-1]
     action_dim = action_spec.shape[-1]
@@ -195,6 +198,7 @@ def build_vectorized_run(cfg: DictConfig) -> VectorizedRun:
         seeds=seeds,
         env=env,
         eval_envs=eval_envs,
+        eval_env_factories=eval_env_factories,
         teacher=teacher,
         updater=updater,
         meta=run_meta(cfg, observation_dim, action_dim),
