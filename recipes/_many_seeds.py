@@ -69,7 +69,8 @@ def train_many_seeds(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     torch.set_num_threads(int(cfg.num_threads))
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    run = build_vectorized_run(cfg)
+    in_worker = resolve_eval_worker(cfg)  # the eval envs are then made in the worker only
+    run = build_vectorized_run(cfg, eval_envs=not in_worker)
     updater, seeds, n = run.updater, run.seeds, len(run.seeds)
     total, interval = int(cfg.total_steps), int(cfg.eval_interval)
     done_steps, episode = 0, torch.zeros(n, dtype=torch.long)
@@ -99,7 +100,7 @@ def train_many_seeds(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
     # The evaluations (eval_worker=auto: in a child process where a second core is free,
     # the same results), their rows and checkpoints logged and written in step order
     worker = None
-    if resolve_eval_worker(cfg):
+    if in_worker:
         worker = EvaluationWorker(
             partial(make_all, run.eval_env_factories),
             updater.policy,

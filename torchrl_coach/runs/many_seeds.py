@@ -127,8 +127,11 @@ def batched_env_factory(cfg: DictConfig, seeds: list[int]) -> partial:
     return partial(ParallelEnv if kind == "parallel" else SerialEnv, len(seeds), make)
 
 
-def build_vectorized_run(cfg: DictConfig) -> VectorizedRun:
+def build_vectorized_run(cfg: DictConfig, *, eval_envs: bool = True) -> VectorizedRun:
     """The batched env (with its teacher), stacked networks, buffers and updater.
+
+    ``eval_envs=False`` leaves ``run.eval_envs`` empty (an evaluation worker makes them
+    from ``run.eval_env_factories``; 16 Meta-World envs take about 2.6 s to make).
 
     Run ``r`` is the single run of ``recipes/train.py seed=seeds[r]``: its env
     and eval env are seeded the same way, its networks are initialised from
@@ -147,7 +150,7 @@ def build_vectorized_run(cfg: DictConfig) -> VectorizedRun:
     judge = EpisodeStartTransform(teacher) if hg_dagger else TeacherTransform(teacher)
     env = TransformedEnv(base, judge)
     eval_env_factories = [base_env_factory(cfg, s + EVAL_SEED_OFFSET) for s in seeds]
-    eval_envs = [make() for make in eval_env_factories]
+    evaluated_here = [make() for make in eval_env_factories] if eval_envs else []
     action_spec = env.action_spec_unbatched
     observation_dim = env.observation_spec_unbatched["observation"].shape[-1]
     action_dim = action_spec.shape[-1]
@@ -197,7 +200,7 @@ def build_vectorized_run(cfg: DictConfig) -> VectorizedRun:
     return VectorizedRun(
         seeds=seeds,
         env=env,
-        eval_envs=eval_envs,
+        eval_envs=evaluated_here,
         eval_env_factories=eval_env_factories,
         teacher=teacher,
         updater=updater,
