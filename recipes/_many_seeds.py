@@ -212,7 +212,7 @@ def train_many_seeds(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
                     )
                 interval_steps = 0
                 interval_corrections.zero_()
-            elif cfg.checkpoint and stop.requested:
+            elif stop.requested and cfg.checkpoint:
                 evaluations.finish()  # their rows and checkpoints first
                 write_atomically(run_dir / VECTORIZED_CHECKPOINT, state(step))
             evaluations.poll()

@@ -146,10 +146,10 @@ def main(cfg: DictConfig) -> dict:
 
     episode_steps, episode_corrections = 0, 0
     interval_steps, interval_corrections = 0, 0
+    # read once: a DictConfig attribute costs tens of microseconds, every step
+    total, interval = int(cfg.total_steps), int(cfg.eval_interval)
     start = time.perf_counter()
-    pbar = tqdm(
-        total=int(cfg.total_steps), initial=counters["step"], disable=not cfg.progress, unit="step"
-    )
+    pbar = tqdm(total=total, initial=counters["step"], disable=not cfg.progress, unit="step")
     stop = StopRequest()  # Ctrl-C, SIGTERM: end this step, save the run there, exit
     try:
         for step, (data, info) in enumerate(steps, start=first_step):
@@ -165,7 +165,7 @@ def main(cfg: DictConfig) -> dict:
                 evaluations.later(partial(log_metrics, loggers, metrics, step))
                 episode_steps, episode_corrections = 0, 0
 
-            if step % int(cfg.eval_interval) == 0 or step == int(cfg.total_steps):
+            if step % interval == 0 or step == total:
                 teacher = noise_metrics(run.teacher)
                 if hasattr(run.teacher, "probability"):  # P_h of a simulated teacher, noisy or not
                     teacher = {"feedback_probability": run.teacher.probability(), **teacher}
@@ -189,7 +189,7 @@ def main(cfg: DictConfig) -> dict:
                 interval_steps, interval_corrections = 0, 0
             evaluations.poll()
             pbar.update(1)
-            if step % 50 == 0 or step == int(cfg.total_steps):
+            if step % 50 == 0 or step == total:
                 success = last_eval["success_rate"]
                 pbar.set_postfix(
                     success="-" if success != success else f"{success:.0%}",  # nan: no eval yet
