@@ -25,8 +25,6 @@ from torchrl_coach.runs.checkpoint import checkpoint_bytes, write_atomically
 from torchrl_coach.runs.evaluations import Evaluations, EvaluationWorker, make_all
 from torchrl_coach.runs.experiment import (
     evaluate_stacked,
-    resolve_eval_worker,
-    resolve_overlap,
 )
 from torchrl_coach.runs.interrupt import StopRequest
 from torchrl_coach.runs.many_seeds import (
@@ -46,6 +44,7 @@ from torchrl_coach.runs.tracking import (
     log_metrics,
     make_loggers,
 )
+from torchrl_coach.runs.workers import resolve_eval_worker, resolve_overlap
 from torchrl_coach.teachers.noise import noise_metrics
 
 

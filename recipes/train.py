@@ -30,8 +30,6 @@ from torchrl_coach.runs.experiment import (
     CHECKPOINT_NAME,
     TrainingSteps,
     build_run,
-    resolve_eval_worker,
-    resolve_overlap,
     restore_run_state,
     run_state_bytes,
     save_models,
@@ -50,6 +48,7 @@ from torchrl_coach.runs.tracking import (
     make_loggers,
 )
 from torchrl_coach.runs.video import check_video_config, make_eval_video
+from torchrl_coach.runs.workers import resolve_eval_worker, resolve_overlap
 from torchrl_coach.settings import teacher_as_saved
 from torchrl_coach.teachers.noise import noise_metrics
 

@@ -186,18 +186,19 @@ AUTO_OVERLAP = [  # overrides, overlap=auto's answer on 2 cores
 def test_auto_makes_children_where_a_second_core_and_the_run_allow(monkeypatch, override, expected):
     from hydra import compose, initialize_config_dir
 
-    from torchrl_coach.runs import experiment
+    from torchrl_coach.runs import workers
+    from torchrl_coach.runs.experiment import config_problems
 
     with initialize_config_dir(str(ROOT / "configs"), version_base="1.3"):
         cfg = compose("train", overrides=override.split())
-    assert experiment.config_problems(cfg) == []
-    monkeypatch.setattr(experiment, "available_cores", lambda: 2)
-    assert experiment.resolve_overlap(cfg) is expected
+    assert config_problems(cfg) == []
+    monkeypatch.setattr(workers, "available_cores", lambda: 2)
+    assert workers.resolve_overlap(cfg) is expected
     # the evaluations: in a child wherever it pays, whatever the method or collector
-    assert experiment.resolve_eval_worker(cfg) is (override != "total_steps=4999")
-    monkeypatch.setattr(experiment, "available_cores", lambda: 1)  # e.g. a 1-CPU SLURM task
-    assert experiment.resolve_overlap(cfg) is (override == "overlap=true")
-    assert experiment.resolve_eval_worker(cfg) is False
+    assert workers.resolve_eval_worker(cfg) is (override != "total_steps=4999")
+    monkeypatch.setattr(workers, "available_cores", lambda: 1)  # e.g. a 1-CPU SLURM task
+    assert workers.resolve_overlap(cfg) is (override == "overlap=true")
+    assert workers.resolve_eval_worker(cfg) is False
 
 
 def test_evaluate_on_a_folder_without_models(tmp_path):
