@@ -23,9 +23,7 @@ from tqdm import tqdm
 
 from torchrl_coach.runs.checkpoint import checkpoint_bytes, write_atomically
 from torchrl_coach.runs.evaluations import Evaluations, EvaluationWorker, make_all
-from torchrl_coach.runs.experiment import (
-    evaluate_stacked,
-)
+from torchrl_coach.runs.experiment import evaluate_stacked
 from torchrl_coach.runs.interrupt import StopRequest
 from torchrl_coach.runs.many_seeds import (
     VECTORIZED_CHECKPOINT,

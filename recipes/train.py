@@ -186,6 +186,9 @@ def main(cfg: DictConfig) -> dict:
                 if video is not None:
                     video.maybe_record(run.policy, step)
                 interval_steps, interval_corrections = 0, 0
+            elif stop.requested and cfg.checkpoint:  # (at an evaluation: its checkpoint)
+                evaluations.finish()  # their rows and checkpoints first
+                save_run_state(run, run_dir, {"step": step, "episode": episode})
             evaluations.poll()
             pbar.update(1)
             if step % 50 == 0 or step == total:
@@ -196,10 +199,7 @@ def main(cfg: DictConfig) -> dict:
                     buffer=f"{len(run.buffer) if run.buffer is not None else 0}/{cfg.buffer_size}",
                     refresh=False,
                 )
-            if stop.requested:
-                evaluations.finish()  # their rows and checkpoints first
-                if cfg.checkpoint:
-                    save_run_state(run, run_dir, {"step": step, "episode": episode})
+            if stop.requested:  # evaluations.close() logs those out and writes their checkpoints
                 break
     finally:
         stop.restore()

@@ -96,6 +96,26 @@ def stop_child(process, conn, command: bytes, *, answered: bool) -> None:
     conn.close()
 
 
+def await_answer(conn, process, name: str, what: str, timeout: float | None = None) -> bytes:
+    """A child process' next message on ``conn``; raises ``RuntimeError`` where the child
+    died, or did not answer within ``timeout`` seconds. Polls in 1 s slices: a child that
+    died never answers."""
+    waited = 0.0
+    while not conn.poll(1.0):
+        waited += 1.0
+        if not process.is_alive():
+            break
+        if timeout is not None and waited >= timeout:
+            raise RuntimeError(f"the {name} did not answer within {timeout} s ({what}).")
+    try:
+        return conn.recv_bytes()
+    except EOFError:
+        pass
+    raise RuntimeError(
+        f"the {name} (pid {process.pid}) died while {what} (exit code {process.exitcode})."
+    )
+
+
 def slot_views(slot: TensorDictBase) -> tuple[torch.Tensor, TensorDictBase, TensorDictBase]:
     """A slot's action, its ``"next"`` and the rest: views, so writes land in the slot."""
     return slot.get("action"), slot.get("next"), slot.exclude("action", "next")
@@ -275,23 +295,7 @@ class EnvWorker(_Slots):
             raise RuntimeError(f"the env worker could not make its env:\n{err}") from None
 
     def _wait(self, timeout: float | None, what: str) -> None:
-        # poll in slices: a child that died never answers, and a step must not hang forever
-        waited = 0.0
-        while not self._conn.poll(1.0):
-            waited += 1.0
-            if not self.process.is_alive():
-                self._closed = True
-                raise RuntimeError(
-                    f"the env worker (pid {self.process.pid}) died while {what} "
-                    f"(exit code {self.process.exitcode})."
-                )
-            if timeout is not None and waited >= timeout:
-                raise RuntimeError(f"the env worker did not answer within {timeout} s ({what}).")
-        try:
-            answer = self._conn.recv_bytes()
-        except EOFError:
-            self._closed = True
-            raise RuntimeError(f"the env worker died while {what}.") from None
+        answer = await_answer(self._conn, self.process, "env worker", what, timeout)
         if answer[:1] == _ERROR:
             raise ValueError(answer[1:].decode())
 

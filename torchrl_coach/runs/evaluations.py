@@ -37,7 +37,7 @@ import torch
 import torch.multiprocessing as mp
 from torchrl.envs import EnvBase
 
-from torchrl_coach.envs.env_worker import stop_child, worker_start_method
+from torchrl_coach.envs.env_worker import await_answer, stop_child, worker_start_method
 from torchrl_coach.modules.stacked import StackedPolicy
 from torchrl_coach.runs.checkpoint import write_atomically
 from torchrl_coach.runs.experiment import evaluate
@@ -180,7 +180,10 @@ class EvaluationWorker:
         try:
             self._conn.send_bytes(_EVALUATE + buffer.getvalue())
         except (BrokenPipeError, ConnectionResetError):
-            raise RuntimeError(self._died("before an evaluation")) from None
+            raise RuntimeError(
+                f"the evaluation worker (pid {self.process.pid}) died before an evaluation "
+                f"(exit code {self.process.exitcode})."
+            ) from None
         self.pending += 1
 
     def ready(self) -> bool:
@@ -196,27 +199,10 @@ class EvaluationWorker:
         return json.loads(answer)
 
     def _answer(self, timeout: float | None, what: str) -> bytes:
-        waited = 0.0
-        while not self._conn.poll(1.0):  # in slices: a dead child never answers
-            waited += 1.0
-            if not self.process.is_alive():
-                raise RuntimeError(self._died(f"while {what}"))
-            if timeout is not None and waited >= timeout:
-                raise RuntimeError(f"the evaluation worker did not answer within {timeout} s.")
-        try:
-            answer = self._conn.recv_bytes()
-        except EOFError:
-            raise RuntimeError(self._died(f"while {what}")) from None
+        answer = await_answer(self._conn, self.process, "evaluation worker", what, timeout)
         if answer[:1] == _ERROR:
             raise RuntimeError(f"the evaluation worker failed {what}:\n{answer[1:].decode()}")
         return answer[1:]
-
-    def _died(self, when: str) -> str:
-        self._closed = True
-        return (
-            f"the evaluation worker (pid {self.process.pid}) died {when} "
-            f"(exit code {self.process.exitcode})."
-        )
 
     def close(self) -> None:
         if self._closed:

@@ -130,8 +130,8 @@ def batched_env_factory(cfg: DictConfig, seeds: list[int]) -> partial:
 def build_vectorized_run(cfg: DictConfig, *, eval_envs: bool = True) -> VectorizedRun:
     """The batched env (with its teacher), stacked networks, buffers and updater.
 
-    ``eval_envs=False`` leaves ``run.eval_envs`` empty (an evaluation worker makes them
-    from ``run.eval_env_factories``; 16 Meta-World envs take about 2.6 s to make).
+    ``eval_envs=False`` leaves ``run.eval_envs`` empty, for a run whose evaluation worker
+    makes them from ``run.eval_env_factories``: they are not made twice.
 
     Run ``r`` is the single run of ``recipes/train.py seed=seeds[r]``: its env
     and eval env are seeded the same way, its networks are initialised from
