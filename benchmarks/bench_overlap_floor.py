@@ -18,6 +18,10 @@ turns, ``--chunk`` steps each, so that every drift touches all three alike:
   training's states, contacts and resets (every observation is checked equal), so this
   is the envs' own pace under the learning policies: what the training's step would
   cost if its updates were hidden completely.
+* with ``--against KEY=VALUE ...``, also ``against``: the same training with these
+  overrides on top of ``--set`` (e.g. ``--set update_threads=2 --against
+  update_threads=1``), taking its turns beside the others; its final state is checked
+  equal to the training's where the overrides do not change the arithmetic;
 * with ``--stock-reset``, also ``stock reset``: the same replay on envs that reset with
   Meta-World's own ``reset`` instead of :class:`~torchrl_coach.envs.metaworld_lean.LeanReset`
   (through the same states: both are checked equal), so that what the lean reset saves on
@@ -66,7 +70,8 @@ class Bare:
 class Training:
     """The many-seeds training's steps; records each step's actions and next observations."""
 
-    def __init__(self, cfg, total: int, overlap: bool) -> None:
+    def __init__(self, cfg, total: int, overlap: bool, threads: int = 1) -> None:
+        self.threads = threads
         self.run = build_vectorized_run(cfg)
         self.driver = VectorizedSteps(self.run, total + 1, overlap=overlap)
         self.it = iter(self.driver)
@@ -76,6 +81,7 @@ class Training:
 
     def steps(self, n: int) -> tuple[float, list[torch.Tensor], list[torch.Tensor]]:
         actions, observations = [], []
+        torch.set_num_threads(self.threads)
         start = time.perf_counter()
         for _ in range(n):
             data, _ = next(self.it)
@@ -83,7 +89,16 @@ class Training:
             # two copies of a few hundred bytes: microseconds of a step of milliseconds
             actions.append(data["action"].clone())
             observations.append(data["next", "observation"].clone())
-        return time.perf_counter() - start, actions, observations
+        elapsed = time.perf_counter() - start
+        torch.set_num_threads(1)
+        return elapsed, actions, observations
+
+    def state(self) -> dict[str, torch.Tensor]:
+        """The networks' parameters and the counters, for comparing two trainings."""
+        updater = self.run.updater
+        nets = [updater.policy_net, updater.human_model_net]
+        params = [p for net in nets if net is not None for p in net.params]
+        return {**{f"p{i}": p for i, p in enumerate(params)}, **updater.counts}
 
     def close(self) -> None:
         self.driver.shutdown()
@@ -127,10 +142,16 @@ def main() -> None:
     parser.add_argument("--method", default="bd_coach", choices=("bd_coach", "d_coach"))
     parser.add_argument("--no-overlap", action="store_true", help="the one-process loop instead")
     parser.add_argument(
+        "--threads", type=int, default=1, help="torch threads of the training's updates"
+    )
+    parser.add_argument(
         "--stock-reset", action="store_true", help="also replay with Meta-World's own reset"
     )
     parser.add_argument(
         "--set", nargs="*", default=[], help="config overrides, e.g. teacher.alpha=0.4"
+    )
+    parser.add_argument(
+        "--against", nargs="*", default=[], help="also the training with these overrides"
     )
     args = parser.parse_args()
     warnings.filterwarnings("ignore")
@@ -140,7 +161,8 @@ def main() -> None:
     cfg = config(*overrides)
     print(
         f"cores: {os.cpu_count()} | method: {args.method} | {args.seeds} seeds | "
-        f"{args.steps} steps in turns of {args.chunk} | {name} | teacher: "
+        f"{args.steps} steps in turns of {args.chunk} | {name} | {args.threads} torch "
+        f"thread(s) for the updates | teacher: "
         f"oracle_action={cfg.teacher.oracle_action} alpha={cfg.teacher.alpha} | "
         f"overrides: {args.set} | load avg: {load()}",
         flush=True,
@@ -150,12 +172,18 @@ def main() -> None:
     for rep in range(args.repeats):
         timeit.reset()
         bare = Bare(cfg)
-        training = Training(cfg, args.steps, overlap=not args.no_overlap)
+        training = Training(cfg, args.steps, overlap=not args.no_overlap, threads=args.threads)
         replay = Replay(cfg, training.first)
         stock = Replay(cfg, training.first, stock_reset=True) if args.stock_reset else None
+        against = (
+            Training(config(*overrides, *args.against), args.steps, not args.no_overlap)
+            if args.against
+            else None
+        )
         # bare and replay keep torch's thread count: closing a batched env raises it
         torch.set_num_threads(1)
-        totals = dict.fromkeys(("bare", name, "replay", *(("stock reset",) if stock else ())), 0.0)
+        extra = (*(("stock reset",) if stock else ()), *(("against",) if against else ()))
+        totals = dict.fromkeys(("bare", name, "replay", *extra), 0.0)
         turns = range(0, args.steps, args.chunk)
         # a bar on a terminal only (disable=None), so that a redirected output stays the table
         for start in tqdm(turns, desc=f"rep {rep + 1}", unit="turn", disable=None, leave=False):
@@ -166,6 +194,11 @@ def main() -> None:
             totals["replay"] += replay.steps(actions, observations)
             if stock is not None:
                 totals["stock reset"] += stock.steps(actions, observations)
+            if against is not None:
+                totals["against"] += against.steps(n)[0]
+        if against is not None:
+            same = all(map(torch.equal, training.state().values(), against.state().values()))
+            against.close()
         training.close()
         for loop in (bare, replay, stock):
             if loop is not None:
@@ -179,6 +212,8 @@ def main() -> None:
         }
         if stock is not None:
             ratios["stock reset / replay"] = totals["stock reset"] / totals["replay"]
+        if against is not None:
+            ratios[f"against / {name}"] = totals["against"] / totals[name]
         for k, v in {**per_step, **ratios}.items():
             table.setdefault(k, []).append(v)
         print(
@@ -188,6 +223,11 @@ def main() -> None:
             + (
                 f"stock reset {per_step['stock reset']:6.2f} (states equal: {stock.equal})  "
                 if stock is not None
+                else ""
+            )
+            + (
+                f"against {per_step['against']:6.2f} (final state equal: {same})  "
+                if against is not None
                 else ""
             )
             + "| "

@@ -121,7 +121,7 @@ def config_problems(cfg: DictConfig, *, min_eval_interval: int = 1) -> list[str]
         HUMAN_MODEL_FEEDBACK,
     )
     _checked(problems, settings.seed, cfg.seed)
-    for name in ("total_steps", "eval_episodes", "num_threads", "num_seeds"):
+    for name in ("total_steps", "eval_episodes", "num_threads", "num_seeds", "update_threads"):
         _checked(problems, settings.integer, cfg.get(name, 1), name, 1)
     # (a teaching session counts episodes between evaluations, 0 meaning none)
     _checked(problems, settings.integer, cfg.eval_interval, "eval_interval", min_eval_interval)

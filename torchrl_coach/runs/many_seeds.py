@@ -103,6 +103,7 @@ class VectorizedRun:
         # a batched env starts lazily: with overlap=true this one never started
         self.env.close(raise_if_closed=False)
         torch.set_num_threads(threads)
+        self.updater.close()
 
 
 def run_seeds(cfg: DictConfig) -> list[int]:
@@ -195,6 +196,7 @@ def build_vectorized_run(cfg: DictConfig, *, eval_envs: bool = True) -> Vectoriz
             human_models=human_models or None,
             buffer=buffer,
             action_spec=action_spec,
+            update_threads=int(cfg.get("update_threads", 1)),
             **updater_settings(cfg),
         )
     return VectorizedRun(

@@ -84,9 +84,12 @@ class MaskedAdam:
         grads: Sequence[torch.Tensor],
         *,
         stacked: bool = False,
+        first: int = 0,
     ) -> None:
         """One Adam step for ``runs`` (run indices) with ``grads[j]`` shaped ``(len(runs), ...)``,
-        or, with ``stacked=True``, ``(R, ...)`` (every run's; only those of ``runs`` are read).
+        or, with ``stacked=True``, ``(R, ...)`` (every run's; only those of ``runs`` are read),
+        or the rows of runs ``first, first + 1, ...`` (those of a
+        :class:`~torchrl_coach.trainers.run_shards.RunShard`).
 
         Runs not listed are not touched: parameters, moments and step counts
         keep their exact bits.
@@ -106,7 +109,7 @@ class MaskedAdam:
                 exp_avgs.append(mv[j][r])
                 exp_avg_sqs.append(vv[j][r])
                 steps.append(sv[j][r])
-                flat_grads.append(g_runs[r if stacked else pos])
+                flat_grads.append(g_runs[r - first if stacked else pos])
         # What torch.optim.adam._fused_adam does, with the step counts of all
         # the chosen runs advanced in one indexed op rather than torch's
         # _foreach_add_ over one 0-d view per (parameter, run).

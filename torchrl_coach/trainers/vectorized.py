@@ -35,7 +35,9 @@ from the training config, and ``recipes/train.py num_seeds=16`` trains it.
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Callable, Mapping, Sequence
+from contextlib import nullcontext
 from functools import partial
 from typing import Any
 
@@ -58,6 +60,7 @@ from torchrl_coach.objectives.corrective import (
 )
 from torchrl_coach.trainers.masked_adam import MaskedAdam
 from torchrl_coach.trainers.mlp_gradients import StackedTanhMLPGradients
+from torchrl_coach.trainers.run_shards import RunShard, ShardThreads, split_runs
 from torchrl_coach.trainers.updater import (
     check_keys,
     check_method,
@@ -89,23 +92,26 @@ class StackedUpdates:
     def __init__(self, num_runs: int, *, closed_form: bool = True) -> None:
         self.num_runs = num_runs
         self.closed_form = closed_form
-        self._closed_forms: dict[int, StackedTanhMLPGradients | None] = {}
+        self._whole = RunShard(0, num_runs, closed_form)  # every run, the default
         self._loss_sums: dict[str, torch.Tensor] = {}
         self._loss_counts: dict[str, torch.Tensor] = {}
+        self._record_lock = threading.Lock()  # shards in threads record into one sum
 
     @property
     def batch_size(self) -> int:
         return self.buffer.batch_size
 
     def _record(self, name: str, runs: torch.Tensor, loss: torch.Tensor) -> None:
-        if name not in self._loss_sums:
-            self._loss_sums[name] = torch.zeros(self.num_runs)
-            self._loss_counts[name] = torch.zeros(self.num_runs, dtype=torch.long)
-        self._loss_sums[name].index_add_(0, runs, loss.detach())
-        self._loss_counts[name].index_add_(0, runs, torch.ones_like(runs))
+        with self._record_lock:
+            if name not in self._loss_sums:
+                self._loss_sums[name] = torch.zeros(self.num_runs)
+                self._loss_counts[name] = torch.zeros(self.num_runs, dtype=torch.long)
+            self._loss_sums[name].index_add_(0, runs, loss.detach())
+            self._loss_counts[name].index_add_(0, runs, torch.ones_like(runs))
 
-    def _dense(self, runs: torch.Tensor) -> bool:
-        """Whether an update of ``runs`` computes every run, the others on padding.
+    def _dense(self, runs: torch.Tensor, shard: RunShard | None = None) -> bool:
+        """Whether an update of ``runs`` computes every run (of ``shard``, by default of
+        the whole stack), the others on padding.
 
         Gathering the updating runs' parameters (``index_select``) copies them,
         which for the (512, 512) human models costs about as much as a forward
@@ -114,13 +120,18 @@ class StackedUpdates:
         is the same either way (a batched product computes each run's matrix on
         its own), and only the runs in ``runs`` are stepped.
         """
-        return 2 * len(runs) >= self.num_runs
+        return 2 * len(runs) >= (shard or self._whole).size
 
-    def _pad(self, runs: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
-        """``values`` of ``runs`` at their rows of an ``(R, ...)`` tensor, zeros elsewhere."""
-        if len(runs) == self.num_runs:
+    def _pad(
+        self, runs: torch.Tensor, values: torch.Tensor, shard: RunShard | None = None
+    ) -> torch.Tensor:
+        """``values`` of ``runs`` at their rows of a tensor of the runs of ``shard`` (by
+        default of the whole stack), zeros elsewhere."""
+        shard = shard or self._whole
+        if len(runs) == shard.size:
             return values
-        return values.new_zeros((self.num_runs, *values.shape[1:])).index_copy_(0, runs, values)
+        padded = values.new_zeros((shard.size, *values.shape[1:]))
+        return padded.index_copy_(0, shard.local(runs), values)
 
     def _optimize(
         self,
@@ -149,18 +160,13 @@ class StackedUpdates:
         grads: Sequence[torch.Tensor],
         loss: torch.Tensor,
         dense: bool,
+        shard: RunShard | None = None,
     ) -> None:
-        optimizer.step(runs, grads, stacked=dense)
-        if dense and len(runs) != self.num_runs:
-            loss = loss.index_select(0, runs)
+        shard = shard or self._whole
+        optimizer.step(runs, grads, stacked=dense, first=shard.first)
+        if dense and len(runs) != shard.size:
+            loss = loss.index_select(0, shard.local(runs))
         self._record(name, runs, loss)
-
-    def _closed_form_of(self, net: StackedMLP) -> StackedTanhMLPGradients | None:
-        if not self.closed_form:
-            return None
-        if id(net) not in self._closed_forms:
-            self._closed_forms[id(net)] = StackedTanhMLPGradients.of(net)
-        return self._closed_forms[id(net)]
 
     def _fit(
         self,
@@ -171,14 +177,20 @@ class StackedUpdates:
         inputs: Sequence[torch.Tensor],
         target_of: Callable[[torch.Tensor], torch.Tensor],
         dense: bool = False,
+        shard: RunShard | None = None,
     ) -> None:
         """:meth:`_optimize` of each run's ``0.5 * mean((y - target)^2)``, ``y = net(inputs)``
         and ``target = target_of(y)`` (not differentiated): the loss of every update of
         D-COACH and BD-COACH. Its gradient is computed in closed form
         (:class:`~torchrl_coach.trainers.mlp_gradients.StackedTanhMLPGradients`, autograd's
-        bits) where ``net`` is a tanh MLP and ``closed_form`` is on, else by autograd."""
-        closed_form = self._closed_form_of(net)
+        bits) where ``net`` is a tanh MLP and ``closed_form`` is on, else by autograd.
+        ``shard``: runs of that shard only, on its views of the parameters (``inputs`` then
+        hold its runs' rows); by default of the whole stack."""
+        shard = shard or self._whole
+        closed_form = shard.gradients(net)
         if closed_form is None:
+            if shard is not self._whole:
+                raise ValueError("only tanh MLPs with closed-form gradients update in shards.")
 
             def loss_of(predicted: torch.Tensor) -> torch.Tensor:
                 target = target_of(predicted.detach())
@@ -186,14 +198,19 @@ class StackedUpdates:
 
             self._optimize(name, net, optimizer, runs, inputs, loss_of, dense)
             return
-        every_run = dense or len(runs) == self.num_runs  # as net.leaves: no copy then
-        params = net.params if every_run else [p.index_select(0, runs) for p in net.params]
+        every_run = dense or len(runs) == shard.size  # as net.leaves: no copy then
+        params = shard.params(net)
+        if not every_run:
+            params = [p.index_select(0, shard.local(runs)) for p in params]
         x = inputs[0] if len(inputs) == 1 else torch.cat(list(inputs), -1)
         activations = closed_form.forward(params, x)
         loss, grads = closed_form.half_squared_error_backward(
             params, activations, target_of(activations[-1])
         )
-        self._step_and_record(name, optimizer, runs, grads, loss, dense)
+        self._step_and_record(name, optimizer, runs, grads, loss, dense, shard)
+
+    def close(self) -> None:
+        """Lets go of what the updates hold beyond the runs' state (nothing here)."""
 
     def pop_losses(self) -> dict[str, torch.Tensor]:
         """Per-run mean of each loss since the last call, ``(R,)`` (NaN: no such update)."""
@@ -268,6 +285,10 @@ class VectorizedCoachUpdater(StackedUpdates):
             observation_key, action_key, feedback_key: as in ``CoachUpdater``.
         closed_form: the gradients of tanh-MLP networks in closed form (the same bits as
             autograd's, fewer calls and allocations); ``False``: by autograd.
+        update_threads: the batch updates of the runs in this many contiguous shards, each
+            in a thread of its own (:mod:`~torchrl_coach.trainers.run_shards`; the same
+            bits as one), where the networks' gradients are in closed form; 1: in this
+            thread, all runs at once.
 
     Examples:
         >>> import torch
@@ -303,8 +324,11 @@ class VectorizedCoachUpdater(StackedUpdates):
         action_key: NestedKey = "action",
         feedback_key: NestedKey = "feedback",
         closed_form: bool = True,
+        update_threads: int = 1,
     ) -> None:
         super().__init__(len(policies), closed_form=closed_form)
+        if int(update_threads) != update_threads or update_threads < 1:
+            raise ValueError(f"update_threads must be an integer >= 1, got {update_threads!r}.")
         self.method = check_method(method)
         if self.method == "bd_coach" and (human_models is None or not human_models):
             raise ValueError("method='bd_coach' needs human_models (H(s, a), one per run).")
@@ -341,6 +365,17 @@ class VectorizedCoachUpdater(StackedUpdates):
         self.t = 0
         zeros = partial(torch.zeros, self.num_runs, dtype=torch.long)
         self.counts = {k: zeros() for k in ("single", "human_model", "policy_batch", "corrections")}
+        nets = [n for n in (self.policy_net, self.human_model_net) if n is not None]
+        shardable = closed_form and all(map(StackedTanhMLPGradients.supports, nets))
+        self._shards: list[RunShard] | None = None
+        if shardable and update_threads > 1 and self.num_runs > 1:
+            self._shards = split_runs(self.num_runs, int(update_threads))
+        self._threads = ShardThreads(1 if self._shards is None else len(self._shards))
+
+    @property
+    def update_threads(self) -> int:
+        """The threads the batch updates run in (1 where the runs are not sharded)."""
+        return self._threads.threads
 
     # --- the schedule ------------------------------------------------------------------
     def step(self, transition: TensorDictBase) -> dict[str, torch.Tensor]:
@@ -393,6 +428,7 @@ class VectorizedCoachUpdater(StackedUpdates):
         inputs: Sequence[torch.Tensor],
         target_of: Callable[[torch.Tensor], torch.Tensor],
         dense: bool = False,
+        shard: RunShard | None = None,
     ) -> None:
         """:meth:`_fit` of the human models for ``"loss_human_model"``, else of the
         policies."""
@@ -400,7 +436,7 @@ class VectorizedCoachUpdater(StackedUpdates):
             net, optimizer = self.human_model_net, self.human_model_optimizer
         else:
             net, optimizer = self.policy_net, self.policy_optimizer
-        self._fit(name, net, optimizer, runs, inputs, target_of, dense)
+        self._fit(name, net, optimizer, runs, inputs, target_of, dense, shard)
 
     def _corrective_target(self, action: torch.Tensor, feedback: torch.Tensor) -> Callable:
         """The policy's target ``clip(a + e h)`` (:func:`corrective_policy_loss`'s)."""
@@ -418,29 +454,60 @@ class VectorizedCoachUpdater(StackedUpdates):
         self.counts["single"][runs] += 1
 
     def _batch_update(self, runs: torch.Tensor) -> None:
+        """The batch update of ``runs``: their mini-batches drawn here, in run order, then
+        each shard's updates (in threads of their own where there are several)."""
         with timeit("vec/sample"):
             batch = self.buffer.sample(runs)
-        dense = self._dense(runs)
+        jobs = [(self._whole, runs, batch)]
+        if self._shards is not None and len(runs) > 1:
+            masks = [(shard, shard.holds(runs)) for shard in self._shards]
+            jobs = [
+                (shard, runs[mask], {k: v[mask] for k, v in batch.items()})
+                for shard, mask in masks
+                if mask.any()
+            ]
+        if len(jobs) == 1:
+            self._batch_update_of(*jobs[0], timed=True)
+        else:  # torchrl's timeit is not thread-safe: the shards are timed as a whole
+            self._threads.map(partial(self._batch_update_of, timed=False), jobs)
+        if self.human_model_net is not None:
+            self.counts["human_model"][runs] += 1
+        self.counts["policy_batch"][runs] += 1
+
+    def _batch_update_of(
+        self,
+        shard: RunShard,
+        runs: torch.Tensor,
+        batch: Mapping[str, torch.Tensor],
+        timed: bool = True,
+    ) -> None:
+        """The batch update of ``runs`` of ``shard`` on their mini-batches ``batch``."""
+        dense = self._dense(runs, shard)
         obs, action, feedback = (
-            self._pad(runs, batch[k]) if dense else batch[k] for k in CORRECTION_KEYS
+            self._pad(runs, batch[k], shard) if dense else batch[k] for k in CORRECTION_KEYS
         )
         if self.human_model_net is None:  # D-COACH: regress onto the stored clip(a + e h)
             target_of = self._corrective_target(action, feedback)
-            self._step_networks("loss_batch_update", runs, [obs], target_of, dense)
-            self.counts["policy_batch"][runs] += 1
+            self._step_networks("loss_batch_update", runs, [obs], target_of, dense, shard)
             return
-        with timeit("vec/human_model_update"):  # human_model_loss: onto the stored h
-            self._step_networks("loss_human_model", runs, [obs, action], lambda _: feedback, dense)
-        self.counts["human_model"][runs] += 1
+        timer = timeit if timed else lambda _: nullcontext()
+        with timer("vec/human_model_update"):  # human_model_loss: onto the stored h
+            self._step_networks(
+                "loss_human_model", runs, [obs, action], lambda _: feedback, dense, shard
+            )
         # The same replayed states, labelled by the freshly updated human models
         # (policy_loss_from_human_model's target).
-        net = self.human_model_net
-        params = net.params if dense else [p.index_select(0, runs) for p in net.params]
-        human_model = partial(net, params, obs)
+        params = shard.params(self.human_model_net)
+        if not dense:
+            params = [p.index_select(0, shard.local(runs)) for p in params]
+        human_model = partial(self.human_model_net, params, obs)
 
         def labels(predicted: torch.Tensor) -> torch.Tensor:
             return human_model_target(predicted, human_model, *self._bounds, rounded=self._rounded)
 
-        with timeit("vec/policy_batch_update"):
-            self._step_networks("loss_batch_update", runs, [obs], labels, dense)
-        self.counts["policy_batch"][runs] += 1
+        with timer("vec/policy_batch_update"):
+            self._step_networks("loss_batch_update", runs, [obs], labels, dense, shard)
+
+    def close(self) -> None:
+        """Ends the shards' threads (a later batch update starts them again)."""
+        self._threads.close()
