@@ -184,8 +184,8 @@ def test_vectorized_updater_trains_the_same_with_and_without_the_closed_form(met
         )
 
     updaters = [build(True), build(False)]
-    assert updaters[0]._closed_form_of(updaters[0].policy_net) is not None
-    assert updaters[1]._closed_form_of(updaters[1].policy_net) is None
+    assert updaters[0]._whole.gradients(updaters[0].policy_net) is not None
+    assert updaters[1]._whole.gradients(updaters[1].policy_net) is None
     g = torch.Generator().manual_seed(1)
     sizes = set()
     for t in range(60):
