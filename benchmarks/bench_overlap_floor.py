@@ -73,7 +73,9 @@ class Training:
     def __init__(self, cfg, total: int, overlap: bool, threads: int = 1) -> None:
         self.threads = threads
         self.run = build_vectorized_run(cfg)
-        self.driver = VectorizedSteps(self.run, total + 1, overlap=overlap)
+        self.driver = VectorizedSteps(
+            self.run, total + 1, overlap=overlap, envs_in_process=int(cfg.envs_in_process)
+        )
         self.it = iter(self.driver)
         data, _ = next(self.it)  # the reset and the first step (the worker's start): not timed
         self.first = (data["action"].clone(), data["next", "observation"].clone())

@@ -39,6 +39,7 @@ eval_interval: 2500          # steps between evaluations
 eval_episodes: 5             # the thesis evaluates each policy five times
 num_threads: 1               # torch threads; small batches run fastest on one
 overlap: auto                # auto: true where this process may use 2+ cores, the run has 5000+ steps and allows it | true: the env steps in a 2nd process while this one updates | false
+envs_in_process: 0           # num_seeds > 1 with overlap: this many of the envs (the last seeds') step in this process after the updates, the others in the worker (the same steps); for machines with cores to spare
 update_threads: 1            # num_seeds > 1: the batch updates in this many threads, each on its share of the seeds (the same bits); for machines with cores to spare (on 2 cores the env worker needs the second)
 eval_worker: auto            # auto: true where this process may use 2+ cores and the run has 5000+ steps | true: the evaluations in a child process, beside the training | false
 collector: lean              # single runs: lean (the env stepped by the loop itself) | torchrl (TorchRL's Collector); the same steps

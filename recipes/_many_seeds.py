@@ -146,7 +146,12 @@ def train_many_seeds(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
 
     # before the progress bar, whose monitor thread would make the env worker be spawned
     # (seconds) instead of forked (torchrl_coach.envs.env_worker.worker_start_method)
-    steps = VectorizedSteps(run, total - done_steps, overlap=resolve_overlap(cfg))
+    steps = VectorizedSteps(
+        run,
+        total - done_steps,
+        overlap=resolve_overlap(cfg),
+        envs_in_process=int(cfg.get("envs_in_process", 0)),
+    )
     start = time.perf_counter()
     pbar = tqdm(
         total=total, initial=done_steps, disable=not cfg.progress, unit="step", desc=f"{n} seeds"

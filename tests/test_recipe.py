@@ -127,6 +127,8 @@ TRAIN_SETTINGS = [
     ("num_threads=0", "num_threads=0"),
     ("update_threads=0", "update_threads=0: must be an integer >= 1"),
     ("update_threads=two", "update_threads='two'"),
+    ("envs_in_process=-1", "envs_in_process=-1: must be an integer >= 0"),
+    ("num_seeds=4 envs_in_process=4", "envs_in_process=4: must be < num_seeds=4"),
     ("error_magnitude=[0.1,0.2,0.3]", "3 values for 4 action dimensions"),
     ("env=kuka_push_box error_magnitude=[0.5,0.5,0.5,0.5]", "4 values for 2 action dimensions"),
     ("env=kuka_park_box env.strategy=smoth", "env.strategy='smoth': choose one of"),

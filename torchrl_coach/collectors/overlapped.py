@@ -19,6 +19,9 @@ With ``in_process=True`` the env steps in this process instead
 (:class:`~torchrl_coach.envs.env_worker.LocalEnvStepper`), after the step's updates: the
 same loop and the same batches on one core, without the per-step work that TorchRL's
 ``Collector`` does for a batch of one step (what ``recipes/train.py`` runs by default).
+With ``local_env_fn``, the envs of the last rows step in this process after the updates
+and the others in the child, side by side
+(:class:`~torchrl_coach.envs.env_split.SplitEnvStepper`): the same batches again.
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ from tensordict.nn import TensorDictModule
 from torchrl.collectors import BaseCollector
 from torchrl.envs import EnvBase
 
+from torchrl_coach.envs.env_split import SplitEnvStepper
 from torchrl_coach.envs.env_worker import EnvWorker, LocalEnvStepper, overlapped_steps
 from torchrl_coach.teachers.simulated import Oracle, Teacher
 
@@ -72,6 +76,9 @@ class OverlappedCollector(BaseCollector):
         start_method: how the child starts (see :class:`EnvWorker`).
         in_process: the env made and stepped in this process, after each step's updates
             (no child, no second core needed); the same batches.
+        local_env_fn: makes the envs of the template's last rows (a batched env of ``k``
+            envs), stepped in this process after each step's updates while the child
+            steps ``create_env_fn``'s, those of the first rows; the same batches.
 
     Examples:
         >>> from torchrl_coach import SimulatedTeacher, make_policy
@@ -103,6 +110,7 @@ class OverlappedCollector(BaseCollector):
         feedback_key: str = "feedback",
         start_method: str | None = None,
         in_process: bool = False,
+        local_env_fn: Callable[[], EnvBase] | None = None,
     ) -> None:
         super().__init__()
         if int(total_frames) < 0:
@@ -111,9 +119,21 @@ class OverlappedCollector(BaseCollector):
         self.frames_per_batch = self.requested_frames_per_batch = 1
         self.policy, self.teacher, self.on_step = policy, teacher, on_step
         self.feedback_key = feedback_key
-        self.worker: EnvWorker | LocalEnvStepper
+        self.worker: EnvWorker | LocalEnvStepper | SplitEnvStepper
         if in_process:
             self.worker = LocalEnvStepper(create_env_fn(), template, oracle=oracle)
+        elif local_env_fn is not None:
+            local_env = local_env_fn()
+            rows = template.batch_size[0] - local_env.batch_size[0]
+            local = LocalEnvStepper(local_env, template[rows:], oracle=oracle)
+            try:
+                worker = EnvWorker(
+                    create_env_fn, template[:rows], oracle=oracle, start_method=start_method
+                )
+            except BaseException:
+                local.close()
+                raise
+            self.worker = SplitEnvStepper(worker, local)
         else:
             self.worker = EnvWorker(
                 create_env_fn, template, oracle=oracle, start_method=start_method

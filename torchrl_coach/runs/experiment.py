@@ -129,6 +129,13 @@ def config_problems(cfg: DictConfig, *, min_eval_interval: int = 1) -> list[str]
         _checked(problems, settings.integer, cfg.env.max_episode_steps, "env.max_episode_steps")
     for name in ("overlap", "eval_worker"):
         _checked(problems, settings.boolean_or_auto, cfg.get(name, False), name)
+    here = _checked(problems, settings.integer, cfg.get("envs_in_process", 0), "envs_in_process", 0)
+    seeds = cfg.get("num_seeds", 1)
+    if isinstance(here, int) and here and isinstance(seeds, int) and here >= seeds > 1:
+        problems.append(
+            f"envs_in_process={here}: must be < num_seeds={seeds} (the env worker steps "
+            "at least one of the envs)."
+        )
     for name in ("progress", "checkpoint", "realtime"):
         if name in cfg:
             _checked(problems, settings.boolean, cfg[name], name)

@@ -48,11 +48,11 @@ log = logging.getLogger(__name__)
 #: Settings that may differ between the runs of one cell (how it is run, not what is run).
 #: (``best`` only routes fig5_3's e and K, which are compared themselves; ``logger`` and
 #: ``video`` say where results are written and shown, which changes no tensor of the training;
-#: ``overlap``, ``eval_worker`` and ``update_threads`` give the same tensors bit for bit,
+#: ``overlap``, ``eval_worker``, ``update_threads``, ``envs_in_process``: the same tensors,
 #: tests/test_vectorized_steps.py, tests/test_evaluations.py, tests/test_run_shards.py.)
 NOT_THE_EXPERIMENT = (
     "progress", "resume", "num_threads", "batched_env", "checkpoint", "grid", "best",
-    "logger", "video", "overlap", "eval_worker", "update_threads",
+    "logger", "video", "overlap", "eval_worker", "update_threads", "envs_in_process",
 )  # fmt: skip
 #: Evaluation columns of ``<cell>_seeds.csv``.
 SEED_COLUMNS = (

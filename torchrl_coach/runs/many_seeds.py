@@ -34,7 +34,7 @@ their sum; on a machine whose cores are all busy it only adds the exchange
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -87,6 +87,8 @@ class VectorizedRun:
     acting_policy: TensorDictModuleBase | None = None
     #: make another copy of each of ``eval_envs`` (an evaluation worker's); picklable
     eval_env_factories: list[partial] | None = None
+    #: ``env_factory`` for some of the seeds: ``env_factory_for(seeds[:k])``
+    env_factory_for: Callable[[list[int]], partial] | None = None
 
     def __post_init__(self) -> None:
         if self.acting_policy is None:
@@ -208,6 +210,7 @@ def build_vectorized_run(cfg: DictConfig, *, eval_envs: bool = True) -> Vectoriz
         updater=updater,
         meta=run_meta(cfg, observation_dim, action_dim),
         env_factory=env_factory,
+        env_factory_for=partial(batched_env_factory, cfg),
         acting_policy=acting_policy,
     )
 
@@ -261,23 +264,45 @@ class VectorizedSteps:
         run: a :class:`VectorizedRun`.
         total_steps: steps of each run.
         overlap: step the envs and oracles in a child process (see the module).
+        envs_in_process: with ``overlap``, this many of the envs (the last seeds') step in
+            this process after the step's updates, the others in the child, side by side
+            (:class:`~torchrl_coach.envs.env_split.SplitEnvStepper`); the same steps.
     """
 
-    def __init__(self, run: VectorizedRun, total_steps: int, *, overlap: bool = False) -> None:
+    def __init__(
+        self,
+        run: VectorizedRun,
+        total_steps: int,
+        *,
+        overlap: bool = False,
+        envs_in_process: int = 0,
+    ) -> None:
         self.collector: OverlappedCollector | None = None
+        n = len(run.seeds)
+        if overlap and not 0 <= envs_in_process < n:
+            raise ValueError(
+                f"envs_in_process must lie in [0, {n - 1}] for {n} seeds (the env worker "
+                f"steps at least one env), got {envs_in_process}."
+            )
         if overlap:
             if run.acting_policy is not run.updater.policy:
                 raise ValueError("overlap=true runs the COACH methods, not an intervening teacher.")
             if not isinstance(run.teacher, SimulatedTeacher):
                 raise ValueError("overlap=true with num_seeds > 1 needs the simulated teacher.")
+            factory, local_factory = run.env_factory, None
+            if envs_in_process:
+                first = n - envs_in_process
+                factory = run.env_factory_for(run.seeds[:first])
+                local_factory = run.env_factory_for(run.seeds[first:])
             collector = OverlappedCollector(
-                run.env_factory,
+                factory,
                 run.updater.policy,
                 run.teacher,
                 total_frames=total_steps,
                 on_step=run.updater.step,
                 template=run.env.base_env.fake_tensordict(),
                 oracle=run.teacher.oracle,
+                local_env_fn=local_factory,
             )
             self.collector = collector
             self._steps = ((data, collector.last_update) for data in collector)
