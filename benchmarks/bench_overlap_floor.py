@@ -39,7 +39,7 @@ import time
 import warnings
 
 import torch
-from bench_seeds import config, load, spread
+from bench_seeds import config, load, same_state, spread
 from torchrl._utils import timeit
 from tqdm import tqdm
 
@@ -94,13 +94,6 @@ class Training:
         elapsed = time.perf_counter() - start
         torch.set_num_threads(1)
         return elapsed, actions, observations
-
-    def state(self) -> dict[str, torch.Tensor]:
-        """The networks' parameters and the counters, for comparing two trainings."""
-        updater = self.run.updater
-        nets = [updater.policy_net, updater.human_model_net]
-        params = [p for net in nets if net is not None for p in net.params]
-        return {**{f"p{i}": p for i, p in enumerate(params)}, **updater.counts}
 
     def close(self) -> None:
         self.driver.shutdown()
@@ -199,7 +192,7 @@ def main() -> None:
             if against is not None:
                 totals["against"] += against.steps(n)[0]
         if against is not None:
-            same = all(map(torch.equal, training.state().values(), against.state().values()))
+            same = same_state(training.run.updater, against.run.updater)
             against.close()
         training.close()
         for loop in (bare, replay, stock):

@@ -137,6 +137,27 @@ def plain(cfg, steps: int) -> float:
     return elapsed
 
 
+def state_tensors(state: object) -> list[torch.Tensor]:
+    """Every tensor and number of an updater's ``state_dict()``, in order (networks, Adam
+    moments and steps, buffers and their generators, counters), for comparing two
+    trainings bit for bit; strings (the method's name) are names, not state."""
+    if isinstance(state, str) or state is None:
+        return []
+    if isinstance(state, torch.Tensor):
+        return [state]
+    if isinstance(state, dict):
+        return [t for v in state.values() for t in state_tensors(v)]
+    if isinstance(state, list | tuple):
+        return [t for v in state for t in state_tensors(v)]
+    return [torch.as_tensor(state)]
+
+
+def same_state(a: object, b: object) -> bool:
+    """Whether two updaters' ``state_dict()`` hold the same tensors, bit for bit."""
+    x, y = state_tensors(a.state_dict()), state_tensors(b.state_dict())
+    return len(x) == len(y) and all(map(torch.equal, x, y))
+
+
 def spread(values: list[float]) -> str:
     return f"{statistics.median(values):.2f} [{min(values):.2f}-{max(values):.2f}]"
 

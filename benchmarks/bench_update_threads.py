@@ -22,6 +22,7 @@ import statistics
 import time
 
 import torch
+from bench_seeds import same_state
 from tensordict import TensorDict
 
 from torchrl_coach import make_human_model, make_policy
@@ -98,15 +99,10 @@ def main() -> None:
             f"{b * 1e3:6.2f} ms/step  1 thread / {args.threads} threads {a / b:.2f}",
             flush=True,
         )
-    want = [t for t in one.policy_net.params] + list(one.policy_optimizer.exp_avg)
-    got = [t for t in many.policy_net.params] + list(many.policy_optimizer.exp_avg)
-    if one.human_model_net is not None:
-        want += list(one.human_model_net.params)
-        got += list(many.human_model_net.params)
     print(f"\nmedian [min-max] over {args.repeats} repetitions:")
     for key, values in table.items():
         print(f"  {key:12s} {statistics.median(values):7.2f} [{min(values):.2f}-{max(values):.2f}]")
-    print(f"final states equal, bit for bit: {all(map(torch.equal, want, got))}")
+    print(f"final states equal, bit for bit: {same_state(one, many)}")
     many.close()
 
 

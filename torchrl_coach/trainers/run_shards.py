@@ -11,9 +11,8 @@ matrix on its own, the fused Adam steps each run's slices on their own), so the 
 is the same bit for bit whatever the number of shards (``tests/test_run_shards.py``).
 
 Torch's kernels release the GIL, so the shards' products run on as many cores as there are
-threads; torch's own intra-op threads do not pay here (each product of a batch-20 update
-is too small to split, and ``benchmarks/bench_overlap_floor.py --threads 2`` measured two
-intra-op threads slower than one beside the env worker), the run dimension does.
+threads. Torch's own intra-op threads, which split each product instead of the runs, were
+slower than one beside the env worker (``benchmarks/bench_overlap_floor.py --threads 2``).
 """
 
 from __future__ import annotations
