@@ -85,9 +85,13 @@ def plot(rows: list[dict], path: str) -> None:
             ax.plot(n, values, marker="o", label=label, color=f"C{i}")
     titles = ("ms per step (all seeds)", "ms per seed-step", "peak memory (MB)")
     seeds = sorted({r["num_seeds"] for r in rows})
+    labels, shown = [], 0.0
+    for n in seeds:  # a label where it clears the last one (16 and 20 would overlap)
+        labels.append(str(n) if n >= 1.5 * shown else "")
+        shown = n if labels[-1] else shown
     for ax, title in zip(axes, titles):
         ax.set_xscale("log", base=2)
-        ax.set_xticks(seeds, [str(n) for n in seeds])
+        ax.set_xticks(seeds, labels)
         ax.set_xlabel("seeds in one process")
         ax.set_title(title)
         ax.grid(alpha=0.3)

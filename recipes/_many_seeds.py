@@ -220,8 +220,9 @@ def train_many_seeds(cfg: DictConfig, run_dir: str | Path) -> dict[str, Any]:
             evaluations.poll()
             pbar.update(1)
             if step % 50 == 0 or step == total:
+                success = last["success_rate"]
                 pbar.set_postfix(
-                    success=f"{last['success_rate']:.0%}",
+                    success="-" if success != success else f"{success:.0%}",  # nan: no eval yet
                     feedback=f"{run.teacher.feedback_rate:.0%}",
                     buffer=f"{int(updater.buffer.lengths().float().mean())}/{updater.buffer.capacity}",
                     refresh=False,
