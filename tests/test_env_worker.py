@@ -2,17 +2,24 @@
 as the env itself, clear errors when it fails."""
 
 import functools
+import multiprocessing
 import os
 import signal
 import sys
 import threading
+import time
 
 import pytest
 import torch
 from children import child_outlives_killed_parent
 
 from torchrl_coach.envs import make_env
-from torchrl_coach.envs.env_worker import EnvWorker, LocalEnvStepper, worker_start_method
+from torchrl_coach.envs.env_worker import (
+    EnvWorker,
+    LocalEnvStepper,
+    stop_child,
+    worker_start_method,
+)
 
 FACTORY = functools.partial(make_env, "plate-slide", seed=3, observation="relative")
 
@@ -155,3 +162,31 @@ def test_the_worker_ends_when_its_parent_is_killed():
     # A forked child holds a copy of its parent's end of the pipe (no end of file when the
     # parent dies, e.g. SIGKILL or out of memory): it must notice and end, not wait forever.
     assert not child_outlives_killed_parent(_start_worker)
+
+
+def _deaf_child(conn, ignore_sigterm: bool) -> None:
+    # Reads nothing from conn: a child stuck in its work never sees the stop command.
+    if ignore_sigterm:
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    conn.send_bytes(b"ready")
+    while True:
+        time.sleep(0.05)
+
+
+@pytest.mark.parametrize("ignore_sigterm", [False, True])
+def test_stop_child_ends_and_reaps_a_child_that_does_not_stop(ignore_sigterm):
+    # A child that neither obeys its stop command nor (second case) SIGTERM is still gone,
+    # and reaped, when stop_child returns: nothing outlives close().
+    ctx = multiprocessing.get_context("fork")
+    here, there = ctx.Pipe()
+    process = ctx.Process(target=_deaf_child, args=(there, ignore_sigterm), daemon=True)
+    process.start()
+    try:
+        assert here.poll(30) and here.recv_bytes() == b"ready"
+        stop_child(process, here, b"stop", answered=True, timeout=0.2)
+        assert not process.is_alive()
+        assert process.exitcode == (-signal.SIGKILL if ignore_sigterm else -signal.SIGTERM)
+    finally:  # where stop_child failed: no child left to hang this process' exit
+        if process.is_alive():
+            process.kill()
+            process.join()

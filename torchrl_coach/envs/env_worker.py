@@ -80,19 +80,24 @@ def worker_start_method() -> str:
     return "fork"
 
 
-def stop_child(process, conn, command: bytes, *, answered: bool) -> None:
+def stop_child(process, conn, command: bytes, *, answered: bool, timeout: float = 10.0) -> None:
     """Asks a child process to end with ``command`` (and waits for its answer where it
-    sends one), then joins it; terminates it if it is still running 10 s later."""
+    sends one), then joins it; terminates it if it is still running ``timeout`` s later,
+    and kills it if it outlives that too. It has ended, and been reaped, on return."""
     try:
         if process.is_alive():
             conn.send_bytes(command)
-            if answered and conn.poll(10.0):
+            if answered and conn.poll(timeout):
                 conn.recv_bytes()
     except (BrokenPipeError, EOFError, OSError):
         pass
-    process.join(timeout=10.0)
+    process.join(timeout=timeout)
     if process.is_alive():
         process.terminate()
+        process.join(timeout=timeout)
+    if process.is_alive():  # SIGTERM ignored or blocked
+        process.kill()
+        process.join()
     conn.close()
 
 
