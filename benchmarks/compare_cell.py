@@ -5,7 +5,8 @@
     python benchmarks/compare_cell.py /tmp/cell \
         results/grid/fig5_1/plate-slide/d_coach/e0.1_K15000_relative_raw_seed0_n20_seeds.csv
 
-Reads each ``seed_<s>/logs/scalars/eval/<key>.csv`` of the run folder and the cell's
+Reads the run folder's evaluations as the grid reads them
+(``torchrl_coach.runs.results.evaluations``) and the cell's
 ``*_seeds.csv`` (one row per seed and evaluation), and prints, per key, how many of the
 (seed, evaluation) rows are equal, the first evaluation at which each seed's corrections
 differ, and the mean and standard deviation over the seeds at a few evaluations and at the
@@ -22,22 +23,17 @@ from pathlib import Path
 
 import pandas as pd
 
+from torchrl_coach.runs.results import evaluations, find_runs
+
 KEYS = ("success_rate", "cumulative_corrections", "episode_length")
 
 
 def read_run(folder: Path) -> pd.DataFrame:
-    frames = []
-    for seed_dir in sorted(folder.glob("seed_*"), key=lambda p: int(p.name.split("_")[1])):
-        cols = {}
-        for key in KEYS:
-            logged = pd.read_csv(seed_dir / "logs" / "scalars" / "eval" / f"{key}.csv", header=None)
-            cols[key] = logged.set_index(0)[1]  # TorchRL's CSV logger: step, value
-        frame = pd.DataFrame(cols).rename_axis("step").reset_index()
-        frame["seed"] = int(seed_dir.name.split("_")[1])
-        frames.append(frame)
-    if not frames:
-        raise SystemExit(f"{folder} has no seed_<s> folders: not a many-seeds run folder.")
-    return pd.concat(frames, ignore_index=True)
+    """The seeds' evaluations of a many-seeds run folder, a row per seed and evaluation."""
+    rows = evaluations(find_runs([folder]))
+    if not rows:
+        raise SystemExit(f"{folder} holds no evaluation logs of a run.")
+    return pd.DataFrame(rows)
 
 
 def main() -> None:
